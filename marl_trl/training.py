@@ -32,11 +32,11 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, TransformedEnv
 
 from . import baselines
 from .algorithms import AlgorithmParts, build, default_config, get_spec, make_optimizer, resolve_algorithm, sum_losses
-from .algorithms.common import merge_plan
+from .algorithms.common import checkpointable_plan, merge_plan
 from .checkpoint import env_signature, load_checkpoint, save_checkpoint
 from .environments import list_envs, make_env
 from .evaluation import episode_returns, reward_groups, summarize
@@ -316,10 +316,11 @@ def train(algorithm: str | Mapping[str, str], env=None, total_frames: int = 300_
                              f"resume it with marl_trl.train({ckpt['algorithm']!r}, resume=...).")
         if overrides:
             raise ValueError(f"a resumed run keeps its config; drop the overrides {sorted(overrides)}.")
-        if plan and plan != ckpt["config"].get("group_algorithms"):
-            raise ValueError(f"checkpoint {resume} was trained with the per-group plan "
-                             f"{ckpt['config'].get('group_algorithms')}, not {plan}.")
-        cfg = spec.config_cls(**ckpt["config"])
+        stored = ckpt["config"].get("group_algorithms")
+        if plan and checkpointable_plan(plan) != stored:
+            raise ValueError(f"checkpoint {resume} was trained with the per-group plan {stored}, not "
+                             f"{checkpointable_plan(plan)}.")
+        cfg = spec.config_cls(**{**ckpt["config"], **({"group_algorithms": plan} if plan else {})})
         if ckpt["env_name"] is not None and (env is None or isinstance(env, str)):
             if env is not None and env != ckpt["env_name"]:
                 raise ValueError(f"checkpoint {resume} is for env {ckpt['env_name']!r}, not {env!r}.")
@@ -387,7 +388,8 @@ def train(algorithm: str | Mapping[str, str], env=None, total_frames: int = 300_
     start = time.perf_counter()
     recent: list[float] = []
     if remaining > 0:
-        collector = Collector(train_env, parts.exploration_policy, frames_per_batch=cfg.frames_per_batch,
+        collect_env = TransformedEnv(train_env, parts.env_transform) if parts.env_transform is not None else train_env
+        collector = Collector(collect_env, parts.exploration_policy, frames_per_batch=cfg.frames_per_batch,
                               total_frames=remaining, device="cpu", storing_device="cpu",
                               policy_device=device if device != "cpu" else None,
                               auto_register_policy_transforms=False)
@@ -490,12 +492,20 @@ def _evaluate_policy(policy, env: EnvBase, episodes: int, seed: int) -> dict:
 
 
 # --------------------------------------------------------------------------------------------------- checkpoints
+def _config_dict(cfg) -> dict:
+    """The config as plain values for a checkpoint; policy modules in a per-group plan become a placeholder."""
+    out = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+    if out.get("group_algorithms"):
+        out["group_algorithms"] = checkpointable_plan(out["group_algorithms"])
+    return out
+
+
 def _state(algorithm, cfg, parts, optimizer, frames, iteration, history, env_name, env_kwargs, seed, num_envs,
            env, buffer) -> dict:
     core = getattr(env, "core", None)
     state = {
         "algorithm": algorithm,
-        "config": dataclasses.asdict(cfg),
+        "config": _config_dict(cfg),
         "env_name": env_name,
         "env_kwargs": dict(env_kwargs),
         "env_signature": env_signature(env),

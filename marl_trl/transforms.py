@@ -25,9 +25,10 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
+from torchrl.data.postprocs import MultiStep
 from torchrl.envs.transforms import Transform
 
-__all__ = ["TeamReward"]
+__all__ = ["NStepReturns", "TeamReward"]
 
 _REDUCTIONS = ("mean", "sum")
 
@@ -89,3 +90,49 @@ class TeamReward(Transform):
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(group={self.group!r}, reduction={self.reduction!r}, "
                 f"out_key={self.out_keys[0]!r})")
+
+
+class NStepReturns(Transform):
+    """n-step TD data from a collected ``[*B, T]`` batch, with TorchRL's :class:`~torchrl.data.postprocs.MultiStep`.
+
+    Each transition's ``("next", reward_key)`` becomes the discounted sum of up to ``n_steps`` rewards within its
+    episode (and within the batch), its ``"next"`` entries those of the step it bootstraps from, and
+    ``"steps_to_next_obs"`` how many steps that is: TorchRL's ``TD0`` estimator raises ``gamma`` to it, so the target
+    is ``r_t + γ r_{t+1} + … + γ^k Q(s_{t+k})``. The ``"terminated"`` flags are shifted with ``"next"`` (a
+    trajectory that terminates within the window does not bootstrap); only the root ``"done"`` stays, it splits the
+    trajectories. ``MultiStep``'s bookkeeping (``"gamma"``, ``"nonterminal"``, ``("next", "original_reward")``) is
+    dropped. ``n_steps=1`` returns the batch unchanged.
+
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> td = TensorDict({"next": {"reward": torch.ones(1, 4, 1), "done": torch.tensor([[0, 0, 1, 0]]).bool()[..., None],
+    ...                           "terminated": torch.zeros(1, 4, 1, dtype=torch.bool), "obs": torch.arange(4.)[None]}},
+    ...                 batch_size=[1, 4])
+    >>> out = NStepReturns(3, gamma=0.5)(td)
+    >>> out["next", "reward"].flatten().tolist(), out["steps_to_next_obs"].flatten().tolist()  # [1, 4, 1] each
+    ([1.75, 1.5, 1.0, 1.0], [3, 2, 1, 1])
+    >>> out["next", "obs"].flatten().tolist()  # the episode ends at t=2: steps 0-2 bootstrap from its last state
+    [2.0, 2.0, 2.0, 3.0]
+    """
+
+    def __init__(self, n_steps: int, gamma: float, reward_key: NestedKey = "reward") -> None:
+        if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 1:
+            raise ValueError(f"n_steps must be an int >= 1, got {n_steps!r}.")
+        super().__init__()
+        self.n_steps, self.gamma, self.reward_key = n_steps, float(gamma), reward_key
+        self.multistep = MultiStep(gamma=float(gamma), n_steps=n_steps) if n_steps > 1 else None
+        if self.multistep is not None:
+            self.multistep.reward_keys = (reward_key,)
+            self.multistep.done_keys = ("done",)  # every other flag moves with "next"
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.multistep is None:
+            return tensordict
+        out = self.multistep(tensordict)
+        steps, reward = out.get("steps_to_next_obs"), out.get(("next", self.reward_key))
+        # at the reward's shape (e.g. [*B, T, n_agents, 1] for per-agent rewards), as the TD estimators index it
+        out.set("steps_to_next_obs", steps.reshape(*steps.shape, *[1] * (reward.ndim - steps.ndim)).expand_as(reward))
+        return out.exclude("gamma", "nonterminal", ("next", "original_reward"))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(n_steps={self.n_steps}, gamma={self.gamma}, reward_key={self.reward_key!r})"

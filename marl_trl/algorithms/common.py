@@ -20,24 +20,26 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 from torchrl.data import Binary, Bounded, Categorical, MultiCategorical, MultiOneHot, OneHot, TensorSpec, Unbounded
 from torchrl.envs import EnvBase
 from torchrl.modules import MLP, MultiAgentMLP
 from torchrl.objectives import LossModule
 
-__all__ = ["ALGORITHMS", "FIXED_POLICIES", "AgentIdEncoder", "AgentNet", "AlgorithmParts", "AlgorithmSpec",
-           "CentralNet", "RandomActions", "ScheduleGroup", "UpdaterGroup", "ValueConfig", "action_space_of",
-           "bad_field", "build", "check_actor_critic_fields", "check_compatible", "default_config", "get_spec",
-           "group_plan", "list_algorithms", "make_fixed_policy", "make_optimizer", "merge_plan", "register_algorithm",
-           "resolve_algorithm", "sum_losses"]
+__all__ = ["ALGORITHMS", "FIXED_POLICIES", "POLICY_PLACEHOLDER", "AgentIdEncoder", "AgentNet", "AlgorithmParts",
+           "AlgorithmSpec", "CentralNet", "RandomActions", "ScheduleGroup", "UpdaterGroup", "ValueConfig",
+           "action_space_of", "bad_field", "build", "check_actor_critic_fields", "check_compatible",
+           "checkpointable_plan", "default_config", "get_spec", "group_plan", "is_fixed", "list_algorithms",
+           "make_fixed_policy", "make_optimizer", "merge_plan", "register_algorithm", "resolve_algorithm",
+           "sum_losses"]
 
 
 # ------------------------------------------------------------------------------------------------------ contract
@@ -63,6 +65,9 @@ class AlgorithmParts:
         process_batch: ``tensordict -> tensordict`` applied to collected data before it is stored (e.g. adds the
             root team reward ``QMixerLoss`` reads and drops the policy's intermediate keys).
         loss_keys: the loss entries :func:`sum_losses` adds up (all ``"loss*"`` entries when empty).
+        env_transform: a transform the collection env must carry for ``exploration_policy`` (``InitTracker`` for
+            Ornstein-Uhlenbeck noise, which restarts where ``"is_init"`` is set), or ``None``. The trainer appends
+            it; a hand-written loop wraps its env in ``TransformedEnv(env, parts.env_transform)``.
         config: the validated config the parts were built from.
         name: the registry name of the algorithm.
     """
@@ -75,6 +80,7 @@ class AlgorithmParts:
     on_policy: bool = False
     process_batch: Callable[[TensorDictBase], TensorDictBase] = identity
     loss_keys: tuple[str, ...] = ("loss",)
+    env_transform: Any | None = None
     config: Any = None
     name: str = ""
 
@@ -252,6 +258,7 @@ class ValueConfig(ConfigBase):
     optimizer: str = "adam"  # "adam" or "rmsprop" (RMSprop with alpha=0.99, eps=1e-5, as in pymarl)
     mixing_embed_dim: int = 32  # QMIX only: width of the hypernetwork-generated mixing layer
     loss_function: str = "l2"  # TD-error loss: "l2", "l1" or "smooth_l1"
+    n_steps: int = 1  # TD target over n steps (TorchRL's MultiStep on collected batches); 1 is TD(0)
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first field whose value makes no sense."""
@@ -273,7 +280,7 @@ class ValueConfig(ConfigBase):
             raise bad("lr", "a finite number > 0")
         probability("gamma")
         for name in ("batch_size", "buffer_size", "frames_per_batch", "updates_per_batch", "eps_anneal_frames",
-                     "mixing_embed_dim"):
+                     "mixing_embed_dim", "n_steps"):
             positive_int(name)
         if self.batch_size > self.buffer_size:
             raise ValueError(f"{type(self).__name__}.batch_size ({self.batch_size}) must not exceed "
@@ -455,7 +462,7 @@ def check_compatible(name: str, env: EnvBase, group_algorithms: Mapping[str, str
         a = action_spec[g, "action"]
         space = action_space_of(a)
         algo = plan.get(g, spec.name)
-        if algo in FIXED_POLICIES:
+        if is_fixed(algo):
             continue
         algo_spec = get_spec(algo)
         if space not in algo_spec.action_spaces:
@@ -510,18 +517,53 @@ def build(name: str | Mapping[str, str], env: EnvBase, config: Any | None = None
 
 
 # -------------------------------------------------------------------------------------------- per-group training
-#: fixed (non-learning) policies a group can be held to in a per-group mapping: uniform random actions.
+#: fixed (non-learning) policies a group can be held to by name in a per-group mapping: uniform random actions.
+#: A mapping may also give a checkpoint path (``str`` or ``os.PathLike`` ending in ``.pt``: the group's greedy policy
+#: from that marl-trl checkpoint) or a TorchRL policy module (a scripted policy writing ``(group, "action")``).
 FIXED_POLICIES = ("random",)
+#: placeholder stored in a checkpoint's config for a group held to a policy object (modules are not checkpointed).
+POLICY_PLACEHOLDER = "<policy object>"
 
 
-def resolve_algorithm(algorithm: str | Mapping[str, str]) -> tuple[str, dict[str, str]]:
+def is_fixed(entry: Any) -> bool:
+    """Whether a per-group entry holds its group fixed: ``"random"``, a ``.pt`` checkpoint path or a policy module.
+
+    >>> is_fixed("random"), is_fixed("runs/prey/checkpoint.pt"), is_fixed("mappo")
+    (True, True, False)
+    """
+    if isinstance(entry, TensorDictModuleBase):
+        return True
+    return isinstance(entry, str) and (entry.lower() in FIXED_POLICIES or entry.endswith(".pt"))
+
+
+def _plan_entry(g: Any, a: Any) -> Any:
+    if not isinstance(g, str):
+        raise TypeError(f"a per-group mapping maps group names to algorithms, got the key {g!r}.")
+    if isinstance(a, TensorDictModuleBase):
+        return a
+    if isinstance(a, os.PathLike):
+        a = os.fspath(a)
+    if not isinstance(a, str):
+        raise TypeError(f"group {g!r}: a per-group entry is an algorithm name, 'random', a checkpoint path (.pt) or "
+                        f"a TorchRL policy module (TensorDictModuleBase), got {type(a).__name__} {a!r}.")
+    if a.endswith(".pt"):
+        return a
+    if a.lower() not in FIXED_POLICIES and a.lower() not in ALGORITHMS:
+        raise ValueError(f"group {g!r}: unknown algorithm {a!r}; registered algorithms are {list_algorithms()}, "
+                         f"fixed policies are {list(FIXED_POLICIES)}, a checkpoint path (.pt) or a policy module.")
+    return a.lower()
+
+
+def resolve_algorithm(algorithm: str | Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
     """``(registry name, per-group plan)`` of an algorithm argument.
 
-    A name gives ``(name, {})``. A mapping ``{group: algorithm or "random"}`` gives the first learning algorithm
-    and the mapping itself, which becomes the config's ``group_algorithms``: groups it names run that algorithm
-    (or act uniformly at random and do not learn), the others run the first one. Every learning group must use
-    the same family (one config class, e.g. ``mappo`` with ``ippo``, or ``maddpg`` with ``iddpg``), because a run
-    has one update scheme: on-policy epochs or off-policy replay.
+    A name gives ``(name, {})``. A mapping ``{group: entry}`` gives the first learning algorithm and the mapping
+    itself, which becomes the config's ``group_algorithms``: groups it names run that algorithm, or are held fixed
+    (they act and do not learn) to ``"random"`` (uniform actions), to the greedy policy of a marl-trl checkpoint
+    (a ``.pt`` path, trained on an env of the same layout) or to a given TorchRL policy module (a scripted policy
+    that writes ``(group, "action")``); the groups it does not name run the first algorithm. Every learning group
+    must use the same family (one config class, e.g. ``mappo`` with ``ippo``, or ``maddpg`` with ``iddpg``),
+    because a run has one update scheme: on-policy epochs or off-policy replay.
 
     >>> resolve_algorithm("mappo")
     ('mappo', {})
@@ -533,15 +575,8 @@ def resolve_algorithm(algorithm: str | Mapping[str, str]) -> tuple[str, dict[str
     if not isinstance(algorithm, Mapping) or not algorithm:
         raise TypeError(f"algorithm must be a registered name or a non-empty {{group: algorithm}} mapping, "
                         f"got {algorithm!r}.")
-    plan: dict[str, str] = {}
-    for g, a in algorithm.items():
-        if not isinstance(g, str) or not isinstance(a, str):
-            raise TypeError(f"a per-group mapping maps group names to algorithm names, got {g!r}: {a!r}.")
-        if a.lower() not in FIXED_POLICIES and a.lower() not in ALGORITHMS:
-            raise ValueError(f"group {g!r}: unknown algorithm {a!r}; registered algorithms are {list_algorithms()}, "
-                             f"fixed policies are {list(FIXED_POLICIES)}.")
-        plan[g] = a.lower()
-    learners = [a for a in plan.values() if a not in FIXED_POLICIES]
+    plan = {g: _plan_entry(g, a) for g, a in algorithm.items()}
+    learners = [a for a in plan.values() if not is_fixed(a)]
     if not learners:
         raise ValueError(f"the per-group mapping {plan} has no learning group; give at least one group an algorithm "
                          f"from {per_group_algorithms()}.")
@@ -557,6 +592,11 @@ def resolve_algorithm(algorithm: str | Mapping[str, str]) -> tuple[str, dict[str
     return first.name, plan
 
 
+def checkpointable_plan(plan: Mapping[str, Any]) -> dict[str, str]:
+    """``plan`` with policy modules replaced by :data:`POLICY_PLACEHOLDER` (what a checkpoint stores)."""
+    return {g: POLICY_PLACEHOLDER if isinstance(a, TensorDictModuleBase) else a for g, a in plan.items()}
+
+
 def per_group_algorithms() -> list[str]:
     """The registered algorithms that take a per-group mapping (their config has ``group_algorithms``)."""
     return [n for n, s in sorted(ALGORITHMS.items()) if "group_algorithms" in _fields(s.config_cls)]
@@ -565,7 +605,7 @@ def per_group_algorithms() -> list[str]:
 def merge_plan(overrides: dict, plan: dict[str, str]) -> dict:
     """``overrides`` with ``group_algorithms=plan``; a different ``group_algorithms`` already there is an error."""
     given = overrides.get("group_algorithms")
-    if given is not None and dict(given) != plan:
+    if given is not None and checkpointable_plan(given) != checkpointable_plan(plan):
         raise ValueError(f"the per-group mapping {plan} and the override group_algorithms={dict(given)} disagree; "
                          f"give one of them.")
     return {**overrides, "group_algorithms": plan}
@@ -611,11 +651,17 @@ def check_actor_critic_fields(cfg, *, positive_ints=(), probabilities=()) -> Non
     if cfg.optimizer not in _OPTIMIZERS:
         raise bad_field(cfg, "optimizer", f"one of {list(_OPTIMIZERS)}")
     plan = cfg.group_algorithms
-    if not isinstance(plan, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in plan.items()):
-        raise bad_field(cfg, "group_algorithms", "a dict {group: algorithm name or 'random'}")
+    if not isinstance(plan, dict) or not all(isinstance(k, str) and (isinstance(v, str) or is_fixed(v))
+                                             for k, v in plan.items()):
+        raise bad_field(cfg, "group_algorithms", "a dict {group: algorithm name, 'random', a checkpoint path (.pt) "
+                                                 "or a policy module}")
     family = sorted(n for n, s in ALGORITHMS.items() if s.config_cls is type(cfg))
     for g, a in plan.items():
-        if a not in FIXED_POLICIES and a not in family:
+        if a == POLICY_PLACEHOLDER:
+            raise ValueError(f"{type(cfg).__name__}.group_algorithms: group {g!r} was held to a policy object, "
+                             f"which a checkpoint does not store; pass the same per-group mapping again, with the "
+                             f"policy, e.g. marl_trl.train({{{g!r}: policy, ...}}, resume=...).")
+        if not is_fixed(a) and a not in family:
             raise ValueError(f"{type(cfg).__name__}.group_algorithms: group {g!r} asks for {a!r}, but this config "
                              f"trains {family}; valid entries are {family + list(FIXED_POLICIES)}.")
 
@@ -638,10 +684,46 @@ class RandomActions(nn.Module):
         return self.spec.rand(obs.shape[:-2]).to(obs.device)
 
 
-def make_fixed_policy(env: EnvBase, group: str, kind: str = "random") -> TensorDictModule:
-    """The policy of a group that is held fixed: reads ``(group, "observation")``, writes ``(group, "action")``."""
+def _group_module(policy: TensorDictModuleBase, group: str) -> TensorDictModuleBase | None:
+    """The part of ``policy`` that writes ``(group, "action")``: the policy itself, or one of its modules."""
+    modules = list(policy.module) if isinstance(policy, TensorDictSequential) else []
+    writers = [m for m in modules if (group, "action") in m.out_keys]
+    if len(writers) == 1 and len(modules) > 1:
+        return writers[0]
+    return policy if (group, "action") in policy.out_keys else None
+
+
+def make_fixed_policy(env: EnvBase, group: str, kind: Any = "random") -> TensorDictModuleBase:
+    """The policy of a group held fixed (see :data:`FIXED_POLICIES`): reads the group's inputs, writes
+    ``(group, "action")``; it has no loss, so it never learns.
+
+    ``kind``: ``"random"`` (uniform actions from torch's global RNG), a checkpoint path (``.pt``: the group's greedy
+    module of the policy stored there; its env must have this env's layout) or a TorchRL policy module, used as
+    given. A stochastic module (e.g. a MAPPO actor) samples during collection and acts greedily in evaluation.
+
+    >>> import envs
+    >>> env = envs.make_env("simple_tag", num_envs=2, seed=0)
+    >>> make_fixed_policy(env, "agents")(env.reset())["agents", "action"].shape
+    torch.Size([2, 1])
+    """
+    if isinstance(kind, TensorDictModuleBase):
+        if (group, "action") not in kind.out_keys:
+            raise ValueError(f"the policy given for group {group!r} writes {kind.out_keys}, not ({group!r}, "
+                             f"'action'); give a module whose out_keys include ({group!r}, 'action').")
+        return kind
+    if isinstance(kind, str) and kind.endswith(".pt"):
+        from ..checkpoint import load_checkpoint
+        from ..training import policy_from_checkpoint  # the trainer imports this module: import late
+
+        policy, _ = policy_from_checkpoint(load_checkpoint(kind), env, path=kind)
+        module = _group_module(policy, group)
+        if module is None:
+            raise ValueError(f"checkpoint {kind} holds no policy for group {group!r} (its policy writes "
+                             f"{policy.out_keys}).")
+        return module.requires_grad_(False)
     if kind not in FIXED_POLICIES:
-        raise ValueError(f"unknown fixed policy {kind!r} for group {group!r}; valid ones are {list(FIXED_POLICIES)}.")
+        raise ValueError(f"unknown fixed policy {kind!r} for group {group!r}; valid ones are {list(FIXED_POLICIES)}, "
+                         f"a checkpoint path (.pt) or a policy module.")
     spec = env.full_action_spec_unbatched[group, "action"]
     return TensorDictModule(RandomActions(spec), in_keys=[(group, "observation")], out_keys=[(group, "action")])
 

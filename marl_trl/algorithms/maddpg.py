@@ -8,8 +8,9 @@ sums the group losses under one optimiser. A group may be held fixed to uniform 
 
 - Critic: ``"maddpg"``: ``Q_i(x, a_1 .. a_n)``, a ``CentralNet`` over the root ``"state"`` (the group's joint
   observation when the env has no state) and every agent's action of the group, one head per agent. In an env with
-  several groups the critic sees the other groups only through the state (their actions are not in its input: the
-  target would need their target policies). ``"iddpg"``: ``Q_i(o_i, a_i)``, an ``AgentNet`` per agent.
+  several groups it also reads every other group's actions ``(h, "action")`` (``critic_actions="all"``, the
+  paper's ``Q_i(x, a_1..a_N)``; :class:`JointDDPGLoss` fills their next actions from their target actors, or from
+  the fixed policy of a fixed group, for the TD target). ``"iddpg"``: ``Q_i(o_i, a_i)``, an ``AgentNet`` per agent.
   ``DDPGLoss.loss_actor`` recomputes *all* of the group's actions with the current actors (as TorchRL's and
   BenchMARL's MADDPG do; the paper substitutes only agent ``i``'s action).
 - Continuous actions: ``AgentNet`` → ``TanhModule`` onto the ``Bounded`` spec's ``[low, high]``; collection adds
@@ -59,18 +60,18 @@ from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs import EnvBase
-from torchrl.envs.transforms import ExcludeTransform
-from torchrl.envs.utils import ExplorationType, exploration_type
-from torchrl.modules import AdditiveGaussianModule, TanhModule
+from torchrl.envs.transforms import ExcludeTransform, InitTracker
+from torchrl.envs.utils import ExplorationType, exploration_type, set_exploration_type
+from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from .common import (
     _ACTIVATIONS,
     ALGORITHMS,
-    FIXED_POLICIES,
     AgentNet,
     AlgorithmParts,
     AlgorithmSpec,
@@ -82,13 +83,16 @@ from .common import (
     bad_field,
     check_actor_critic_fields,
     group_plan,
+    is_fixed,
     make_fixed_policy,
     register_algorithm,
 )
 
-__all__ = ["DDPGConfig", "GumbelSoftmaxAction", "build_iddpg", "build_maddpg", "make_ddpg_actor"]
+__all__ = ["DDPGConfig", "GroupOUNoise", "GumbelSoftmaxAction", "JointDDPGLoss", "OneHotActions", "build_iddpg",
+           "build_maddpg", "make_ddpg_actor"]
 
 _DISCRETE_MODES = ("gumbel", "none")
+_NOISES = ("gaussian", "ou")
 
 
 @dataclass(frozen=True)
@@ -110,6 +114,13 @@ class DDPGConfig(ConfigBase):
     sigma_init: float = 1.0  # continuous actions: Gaussian noise std at the start, in half action ranges
     sigma_end: float = 0.1  # ... after annealing
     sigma_anneal_frames: int = 200_000  # frames over which sigma goes linearly from sigma_init to sigma_end
+    noise: str = "gaussian"  # continuous exploration: "gaussian" (independent per step, AdditiveGaussianModule) or
+    # "ou" (Ornstein-Uhlenbeck, OrnsteinUhlenbeckProcessModule, as in the DDPG paper: temporally correlated, zero at
+    # each episode start, stationary std sigma half-ranges; needs an ``is_init`` entry, see ``AlgorithmParts``)
+    ou_theta: float = 0.15  # OU mean-reversion rate per step (DDPG paper: 0.15); correlation time ~ 1/theta steps
+    # MADDPG with several groups: "all": the critic Q_i(x, a_1..a_N) also reads every other group's actions (the
+    # paper's critic; targets use their target actors); "group": only its own group's actions
+    critic_actions: str = "all"
     discrete_actions: str = "gumbel"  # "gumbel": straight-through Gumbel-softmax; "none": refuse discrete groups
     gumbel_temperature: float = 1.0  # Gumbel-softmax temperature of the relaxed sample
     hidden_sizes: tuple[int, ...] = (64, 64)  # actor and critic hidden layers (MADDPG paper: 2 x 64)
@@ -132,6 +143,13 @@ class DDPGConfig(ConfigBase):
             raise bad_field(self, "tau", "a float in (0, 1]")
         if self.sigma_end > self.sigma_init:
             raise bad_field(self, "sigma_end", f"<= sigma_init ({self.sigma_init}): the noise anneals downwards")
+        if self.critic_actions not in ("all", "group"):
+            raise bad_field(self, "critic_actions", "one of ['all', 'group']")
+        if self.noise not in _NOISES:
+            raise bad_field(self, "noise", f"one of {list(_NOISES)}")
+        th = self.ou_theta
+        if isinstance(th, bool) or not isinstance(th, (int, float)) or not 0 < th <= 1:
+            raise bad_field(self, "ou_theta", "a number in (0, 1]")
         if self.discrete_actions not in _DISCRETE_MODES:
             raise bad_field(self, "discrete_actions", f"one of {list(_DISCRETE_MODES)}")
         t = self.gumbel_temperature
@@ -220,7 +238,29 @@ def make_ddpg_actor(env: EnvBase, group: str, cfg: DDPGConfig) -> TensorDictSequ
                                                   spec=spec))
 
 
-def _make_critic(env: EnvBase, group: str, cfg: DDPGConfig, centralised: bool) -> TensorDictModule:
+class OneHotActions(nn.Module):
+    """Critic input adapter: the inputs at the positions given by ``n_classes`` are integer actions ``[*B, n]``,
+    turned into one-hots ``[*B, n, A]`` (other groups' discrete actions as stored); the rest pass through.
+
+    >>> net = OneHotActions(lambda *x: torch.cat([x[0], x[1].flatten(-2)], -1), n_classes=(None, 3))
+    >>> net(torch.zeros(2, 1), torch.tensor([[0, 2], [1, 1]])).tolist()
+    [[0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0]]
+    """
+
+    def __init__(self, net, n_classes: tuple[int | None, ...]) -> None:
+        super().__init__()
+        self.net, self.n_classes = net, tuple(n_classes)
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        dtype = next(x.dtype for x, k in zip(inputs, self.n_classes) if k is None)
+        return self.net(*(x if k is None else F.one_hot(x.long(), k).to(dtype) for x, k in zip(inputs, self.n_classes)))
+
+
+def _make_critic(env: EnvBase, group: str, cfg: DDPGConfig, centralised: bool,
+                 others: tuple[str, ...] = ()) -> TensorDictModule:
+    """The critic of ``group``: per agent ``Q_i(o_i, a_i)`` (IDDPG) or centralised ``Q_i(x, a_1..a_n)`` (MADDPG),
+    where ``x`` is the root ``"state"`` (else the group's joint observation) and the actions are the group's own
+    plus, stored as the env takes them, those of the groups in ``others``."""
     obs_dim = env.full_observation_spec_unbatched[group, "observation"].shape[-1]
     spec = env.full_action_spec_unbatched[group, "action"]
     n_agents = spec.shape[0]
@@ -229,21 +269,99 @@ def _make_critic(env: EnvBase, group: str, cfg: DDPGConfig, centralised: bool) -
     if not centralised:
         net = AgentNet(obs_dim + act_dim, 1, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
                        hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
-        in_keys = [(group, "observation"), act_key]
-    else:
-        if "state" in env.full_observation_spec.keys():
-            x_key, x_dim, per_agent = "state", env.full_observation_spec_unbatched["state"].shape[-1], False
-        else:  # no global state: the group's joint observation
-            x_key, x_dim, per_agent = (group, "observation"), n_agents * obs_dim, True
-        net = CentralNet(x_dim + n_agents * act_dim, n_agents, agent_inputs=(per_agent, True),
-                         hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
-        in_keys = [x_key, act_key]
+        return TensorDictModule(net, in_keys=[(group, "observation"), act_key],
+                                out_keys=[(group, "state_action_value")])  # [*B, n, 1]
+    if "state" in env.full_observation_spec.keys():
+        x_key, x_dim, per_agent = "state", env.full_observation_spec_unbatched["state"].shape[-1], False
+    else:  # no global state: the group's joint observation
+        x_key, x_dim, per_agent = (group, "observation"), n_agents * obs_dim, True
+    in_keys, in_dim, classes = [x_key, act_key], x_dim + n_agents * act_dim, [None, None]
+    for h in others:
+        h_spec = env.full_action_spec_unbatched[h, "action"]
+        discrete = action_space_of(h_spec) == "discrete"
+        in_keys.append((h, "action"))
+        in_dim += h_spec.shape[0] * (h_spec.space.n if discrete else h_spec.shape[-1])
+        classes.append(h_spec.space.n if discrete else None)
+    net = CentralNet(in_dim, n_agents, agent_inputs=(per_agent, *[True] * (len(in_keys) - 1)),
+                     hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
+    if any(k is not None for k in classes):
+        net = OneHotActions(net, tuple(classes))
     return TensorDictModule(net, in_keys=in_keys, out_keys=[(group, "state_action_value")])  # [*B, n, 1]
 
 
-def _make_noise(env: EnvBase, group: str, cfg: DDPGConfig) -> AdditiveGaussianModule:
+class JointDDPGLoss(DDPGLoss):
+    """``DDPGLoss`` of one group whose centralised critic also reads other groups' actions ``(h, "action")``.
+
+    The actor loss uses the other groups' actions as stored (the MADDPG paper's update); for the TD target, before
+    TorchRL's value loss, it writes every other group's next action ``("next", h, "action")``: the target actor's
+    greedy action for a learning group, the fixed policy's for a fixed one, so the target is
+    ``Q'_i(x', μ'_1(o'_1) .. μ'_N(o'_N))``. ``next_actors`` maps each other group to ``next_td -> action``; the
+    builder sets it once every group's loss exists.
+    """
+
+    next_actors: dict = {}
+
+    def loss_value(self, tensordict: TensorDictBase):
+        nxt = tensordict.get("next")
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            for h, act in self.next_actors.items():
+                nxt.set((h, "action"), act(nxt))
+        return super().loss_value(tensordict)
+
+
+class _TargetAction:
+    """``next_td -> (group, "action")`` of a learning group's *target* actor (a named class, so parts pickle)."""
+
+    def __init__(self, loss: DDPGLoss, group: str) -> None:
+        self.loss, self.group = loss, group
+
+    def __call__(self, td: TensorDictBase) -> torch.Tensor:
+        actor = self.loss.actor_network
+        with self.loss.target_actor_network_params.to_module(actor):
+            return actor(td.select(*actor.in_keys, strict=False)).get((self.group, "action"))
+
+
+class _FixedAction:
+    """``next_td -> (group, "action")`` of a fixed group's policy."""
+
+    def __init__(self, policy, group: str) -> None:
+        self.policy, self.group = policy, group
+
+    def __call__(self, td: TensorDictBase) -> torch.Tensor:
+        return self.policy(td.select(*self.policy.in_keys, strict=False)).get((self.group, "action"))
+
+
+class GroupOUNoise(OrnsteinUhlenbeckProcessModule):
+    """TorchRL's ``OrnsteinUhlenbeckProcessModule`` whose process state lives under root keys named after the group
+    (``"_ou_prev_noise_<group>"``, ``"_ou_steps_<group>"``), so several groups can each carry their own process."""
+
+    def __init__(self, group: str, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.ou._noise_key, self.ou._steps_key = f"_ou_prev_noise_{group}", f"_ou_steps_{group}"
+        self.ou.out_keys = [self.ou.noise_key, self.ou.steps_key]
+        self.out_keys = [self.ou.key, *self.ou.out_keys]
+
+
+def _make_noise(env: EnvBase, group: str, cfg: DDPGConfig) -> AdditiveGaussianModule | OrnsteinUhlenbeckProcessModule:
+    """Exploration noise of a continuous group, ``sigma`` in half action ranges, annealed ``sigma_init -> sigma_end``.
+
+    ``"ou"``: ``x_{t+1} = (1 − θ) x_t + s·N(0, 1)`` with ``s = half_range·sqrt(2θ − θ²)`` (stationary std one
+    half-range), added times the annealed ``eps = sigma``; it restarts at 0 where the root ``"is_init"`` flag is set.
+
+    >>> import envs
+    >>> env = envs.make_env("navigation", num_envs=2, seed=0, continuous_actions=True)
+    >>> _make_noise(env, "agents", DDPGConfig(noise="ou")).out_keys
+    [('agents', 'action'), '_ou_prev_noise_agents', '_ou_steps_agents']
+    """
     spec = env.full_action_spec_unbatched[group, "action"]
     half_range = float((spec.space.high - spec.space.low).mean()) / 2
+    if cfg.noise == "ou":
+        th = float(cfg.ou_theta)
+        return GroupOUNoise(
+            group, spec=spec, eps_init=float(cfg.sigma_init), eps_end=float(cfg.sigma_end),
+            annealing_num_steps=cfg.sigma_anneal_frames, theta=th, dt=1.0,
+            sigma=half_range * math.sqrt(2 * th - th * th), action_key=(group, "action"), is_init_key="is_init",
+            device=env.device)
     return AdditiveGaussianModule(spec=spec, sigma_init=float(cfg.sigma_init), sigma_end=float(cfg.sigma_end),
                                   annealing_num_steps=cfg.sigma_anneal_frames, std=half_range,
                                   action_key=(group, "action"), device=env.device)
@@ -251,12 +369,12 @@ def _make_noise(env: EnvBase, group: str, cfg: DDPGConfig) -> AdditiveGaussianMo
 
 def _build_ddpg(env: EnvBase, cfg: DDPGConfig, default: str) -> AlgorithmParts:
     plan = group_plan(env, cfg, default)
-    greedy, exploring, losses, noises, drop = [], [], {}, [], []
+    greedy, exploring, losses, noises, drop, fixed = [], [], {}, [], [], {}
     for g, algorithm in plan.items():
-        if algorithm in FIXED_POLICIES:
-            fixed = make_fixed_policy(env, g, algorithm)
-            greedy.append(fixed)
-            exploring.append(fixed)
+        if is_fixed(algorithm):
+            fixed[g] = make_fixed_policy(env, g, algorithm)
+            greedy.append(fixed[g])
+            exploring.append(fixed[g])
             continue
         actor = make_ddpg_actor(env, g, cfg)
         greedy.append(actor)
@@ -264,11 +382,16 @@ def _build_ddpg(env: EnvBase, cfg: DDPGConfig, default: str) -> AlgorithmParts:
             noises.append(_make_noise(env, g, cfg))
             exploring.append(TensorDictSequential(actor, noises[-1]))
             drop.append((g, "action_param"))
+            if cfg.noise == "ou":  # the process's state travels with the data; it is not a transition feature
+                drop += [noises[-1].ou.noise_key, noises[-1].ou.steps_key, "is_init", ("next", "is_init")]
         else:
             exploring.append(actor)
             drop.append((g, "logits"))
-        loss = DDPGLoss(actor, _make_critic(env, g, cfg, centralised=algorithm == "maddpg"),
-                        loss_function=cfg.loss_function, delay_actor=True, delay_value=True)
+        centralised = algorithm == "maddpg"
+        others = tuple(h for h in plan if h != g) if centralised and cfg.critic_actions == "all" else ()
+        loss_cls = JointDDPGLoss if others else DDPGLoss
+        loss = loss_cls(actor, _make_critic(env, g, cfg, centralised, others), loss_function=cfg.loss_function,
+                        delay_actor=True, delay_value=True)
         if (g, "logits") in drop:
             # LossModule.forward runs under its deterministic_sampling_mode (DETERMINISTIC by default), where the
             # Gumbel head returns the argmax, which has no gradient; the actor and target actions must be sampled
@@ -278,12 +401,17 @@ def _build_ddpg(env: EnvBase, cfg: DDPGConfig, default: str) -> AlgorithmParts:
                       terminated=(g, "terminated"), priority=(g, "td_error"))
         loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
         losses[g] = loss
+    for g, loss in losses.items():  # every loss exists now: wire the other groups' next actions
+        if isinstance(loss, JointDDPGLoss):
+            loss.next_actors = {h: _FixedAction(fixed[h], h) if h in fixed else _TargetAction(losses[h], h)
+                                for h in plan if h != g}
     return AlgorithmParts(
         loss=losses, policy=TensorDictSequential(*greedy), exploration_policy=TensorDictSequential(*exploring),
         target_updater=UpdaterGroup(SoftUpdate(loss, tau=cfg.tau) for loss in losses.values()),
         exploration_module=ScheduleGroup(noises) if noises else None, on_policy=False,
         # the actor's pre-activation outputs are recomputed by the loss; storing them would only fill the buffer
-        process_batch=ExcludeTransform(*drop), loss_keys=("loss_actor", "loss_value"))
+        process_batch=ExcludeTransform(*dict.fromkeys(drop)), loss_keys=("loss_actor", "loss_value"),
+        env_transform=InitTracker() if any(isinstance(m, OrnsteinUhlenbeckProcessModule) for m in noises) else None)
 
 
 def build_maddpg(env: EnvBase, cfg: DDPGConfig) -> AlgorithmParts:

@@ -70,7 +70,6 @@ from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
 from .common import (
     _ACTIVATIONS,
-    FIXED_POLICIES,
     AgentNet,
     AlgorithmParts,
     AlgorithmSpec,
@@ -80,6 +79,7 @@ from .common import (
     bad_field,
     check_actor_critic_fields,
     group_plan,
+    is_fixed,
     make_fixed_policy,
     register_algorithm,
 )
@@ -87,6 +87,7 @@ from .common import (
 __all__ = ["ComputeAdvantages", "PPOConfig", "build_ippo", "build_mappo", "make_ppo_actor"]
 
 _CRITIC_LOSSES = ("l1", "l2", "smooth_l1")
+_CRITIC_INPUTS = ("state", "observations", "agent_specific")
 
 
 @dataclass(frozen=True)
@@ -115,6 +116,12 @@ class PPOConfig(ConfigBase):
     policy_head_gain: float = 0.01  # scale of the actor's output layer at init: near-uniform first policy (MAPPO)
     max_grad_norm: float | None = 10.0  # clip the global gradient norm (MAPPO: 10); None disables clipping
     optimizer: str = "adam"  # "adam" or "rmsprop"
+    # MAPPO critic input: "state" (a CentralNet on the root global state, one head per agent; the group's joint
+    # observation where the env has no state), "observations" (a CentralNet on every agent's observation of the
+    # group, concatenated), or "agent_specific" (the MAPPO paper's agent-specific global state, suggestion 2: a
+    # shared per-agent net on the state concatenated with the agent's own observation and id). IPPO's critics always
+    # read the agent's own observation.
+    critic_input: str = "state"
     group_algorithms: dict = field(default_factory=dict)  # {group: "mappo" | "ippo" | "random"}; others: default
 
     def validate(self) -> None:
@@ -127,6 +134,8 @@ class PPOConfig(ConfigBase):
                 raise bad_field(self, name, "a finite number >= 0")
         if not 0 < self.clip_epsilon < 1:
             raise bad_field(self, "clip_epsilon", "in (0, 1)")
+        if self.critic_input not in _CRITIC_INPUTS:
+            raise bad_field(self, "critic_input", f"one of {list(_CRITIC_INPUTS)}")
         if self.loss_critic_type not in _CRITIC_LOSSES:
             raise bad_field(self, "loss_critic_type", f"one of {list(_CRITIC_LOSSES)}")
         for name in ("value_norm", "clip_value"):
@@ -188,6 +197,21 @@ class Denormalized(nn.Module):
         return self.value_norm.denormalize(self.net(*inputs))
 
 
+class AgentStateNet(nn.Module):
+    """``(obs [*B, n, d], state [*B, s]) -> net([obs_i ‖ state]) [*B, n, out]``: the state broadcast to every agent.
+
+    >>> AgentStateNet(AgentNet(3 + 2, 1, n_agents=2, hidden_sizes=(4,)))(torch.zeros(5, 2, 3), torch.zeros(5, 2)).shape
+    torch.Size([5, 2, 1])
+    """
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, obs: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        return self.net(obs, state.unsqueeze(-2).expand(*obs.shape[:-1], state.shape[-1]))
+
+
 def _make_critic(env: EnvBase, group: str, cfg: PPOConfig, centralised: bool, value_norm) -> TensorDictModule:
     obs_dim = env.full_observation_spec_unbatched[group, "observation"].shape[-1]
     n_agents = len(env.group_map[group])
@@ -195,10 +219,16 @@ def _make_critic(env: EnvBase, group: str, cfg: PPOConfig, centralised: bool, va
         in_keys = [(group, "observation")]
         net = AgentNet(obs_dim, 1, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
                        hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
+    elif cfg.critic_input == "agent_specific" and "state" in env.full_observation_spec.keys():
+        state_dim = env.full_observation_spec_unbatched["state"].shape[-1]
+        in_keys = [(group, "observation"), "state"]
+        net = AgentStateNet(AgentNet(obs_dim + state_dim, 1, n_agents, agent_id=cfg.agent_id,
+                                     share_params=cfg.share_params, hidden_sizes=cfg.hidden_sizes,
+                                     activation_class=cfg.activation_class, device=env.device))
     else:
-        if "state" in env.full_observation_spec.keys():
+        if "state" in env.full_observation_spec.keys() and cfg.critic_input == "state":
             in_keys, in_dim, per_agent = ["state"], env.full_observation_spec_unbatched["state"].shape[-1], False
-        else:  # no global state: the group's joint observation
+        else:  # the group's joint observation
             in_keys, in_dim, per_agent = [(group, "observation")], n_agents * obs_dim, True
         net = CentralNet(in_dim, n_agents, agent_inputs=(per_agent,), hidden_sizes=cfg.hidden_sizes,
                          activation_class=cfg.activation_class, device=env.device)
@@ -248,7 +278,7 @@ def _build_ppo(env: EnvBase, cfg: PPOConfig, default: str) -> AlgorithmParts:
     plan = group_plan(env, cfg, default)
     policies, losses = [], {}
     for g, algorithm in plan.items():
-        if algorithm in FIXED_POLICIES:
+        if is_fixed(algorithm):
             policies.append(make_fixed_policy(env, g, algorithm))
             continue
         actor = make_ppo_actor(env, g, cfg)

@@ -49,7 +49,7 @@ from torchrl.modules.models.multiagent import QMixer, VDNMixer
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
 from torchrl.objectives.multiagent import QMixerLoss
 
-from ..transforms import TeamReward
+from ..transforms import NStepReturns, TeamReward
 from .common import AgentIdEncoder, AlgorithmParts, AlgorithmSpec, ValueConfig, register_algorithm
 
 __all__ = ["build_iql", "build_qmix", "build_vdn", "make_q_policy", "make_target_updater"]
@@ -131,7 +131,8 @@ def build_iql(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
     # done/terminated at the reward's shape [*B, n, 1], so each agent's target is its own (pitfall 1)
     loss.set_keys(action=(g, "action"), action_value=(g, "action_value"), value=(g, "chosen_action_value"),
                   reward=(g, "reward"), done=(g, "done"), terminated=(g, "terminated"))
-    return _parts(loss, policy, egreedy, cfg, _policy_intermediates(g))
+    process_batch = Compose(_policy_intermediates(g), NStepReturns(cfg.n_steps, cfg.gamma, reward_key=(g, "reward")))
+    return _parts(loss, policy, egreedy, cfg, process_batch)
 
 
 def _build_mixed(env: EnvBase, cfg: ValueConfig, mixer: nn.Module, mixer_in_keys: list) -> AlgorithmParts:
@@ -143,7 +144,8 @@ def _build_mixed(env: EnvBase, cfg: ValueConfig, mixer: nn.Module, mixer_in_keys
     # the team value is trained on a team reward and the root done flags, both [*B, 1]
     loss.set_keys(local_value=(g, "chosen_action_value"), global_value="chosen_action_value", action=(g, "action"),
                   action_value=(g, "action_value"), reward="reward", done="done", terminated="terminated")
-    process_batch = Compose(TeamReward(g, reduction="mean", out_key="reward"), _policy_intermediates(g))
+    process_batch = Compose(TeamReward(g, reduction="mean", out_key="reward"), _policy_intermediates(g),
+                            NStepReturns(cfg.n_steps, cfg.gamma, reward_key="reward"))
     return _parts(loss, policy, egreedy, cfg, process_batch)
 
 
