@@ -102,7 +102,8 @@ def test_each_group_loss_reads_its_own_keys_at_the_reward_shape(name):
 
 def test_mappo_critic_reads_the_state_ippo_critic_the_observation():
     env = envs.make_env("navigation", num_envs=2, seed=0)
-    assert build("mappo", env, **SMALL).loss["agents"].critic_network.in_keys == ["state"]
+    assert build("mappo", env, **SMALL).loss["agents"].critic_network.in_keys == [("agents", "observation"), "state"]
+    assert build("mappo", env, critic_input="state", **SMALL).loss["agents"].critic_network.in_keys == ["state"]
     assert build("ippo", env, **SMALL).loss["agents"].critic_network.in_keys == [("agents", "observation")]
     assert build("maddpg", env, **SMALL).loss["agents"].value_network.in_keys == ["state", ("agents", "action_onehot")]
     stateless = marl_trl.wrap_pettingzoo(pytest.importorskip("mpe2.simple_spread_v3").parallel_env(),

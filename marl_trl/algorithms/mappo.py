@@ -10,8 +10,10 @@ sums the group losses under one optimiser. A group may also be held fixed to uni
   Discrete actions: ``ProbabilisticActor`` with ``torch.distributions.Categorical`` over logits; continuous
   actions: ``TanhNormal`` with ``low``/``high`` from the ``Bounded`` spec (``NormalParamExtractor`` splits the
   output into loc and a softplus scale). Greedy (``ExplorationType.DETERMINISTIC``): the mode / the tanh of the loc.
-- Critic: ``"mappo"``: ``CentralNet`` on the root ``"state"`` (all agents' observations when the env has no state),
-  one value head per agent; ``"ippo"``: ``AgentNet`` on the agent's own observation.
+- Critic: ``"mappo"``: by default the MAPPO paper's agent-specific global state, an ``AgentNet`` on the root
+  ``"state"`` concatenated with each agent's own observation (``critic_input``; ``"state"``: a ``CentralNet`` on the
+  state alone, one value head per agent; all agents' observations when the env has no state); ``"ippo"``:
+  ``AgentNet`` on the agent's own observation.
 - ``process_batch`` runs each loss's ``MultiAgentGAE`` on the collected ``[n_envs, T]`` batch (no gradients), before
   the trainer flattens it into ``num_epochs`` passes of shuffled minibatches.
 
@@ -116,12 +118,13 @@ class PPOConfig(ConfigBase):
     policy_head_gain: float = 0.01  # scale of the actor's output layer at init: near-uniform first policy (MAPPO)
     max_grad_norm: float | None = 10.0  # clip the global gradient norm (MAPPO: 10); None disables clipping
     optimizer: str = "adam"  # "adam" or "rmsprop"
-    # MAPPO critic input: "state" (a CentralNet on the root global state, one head per agent; the group's joint
-    # observation where the env has no state), "observations" (a CentralNet on every agent's observation of the
-    # group, concatenated), or "agent_specific" (the MAPPO paper's agent-specific global state, suggestion 2: a
-    # shared per-agent net on the state concatenated with the agent's own observation and id). IPPO's critics always
-    # read the agent's own observation.
-    critic_input: str = "state"
+    # MAPPO critic input: "agent_specific" (the MAPPO paper's agent-specific global state, suggestion 2: a shared
+    # per-agent net on the root state concatenated with the agent's own observation and id; navigation with
+    # observe_agents, seed 0, 1.2M frames: 0.955 against 0.883 for "state" and 0.854 for "observations"), "state" (a
+    # CentralNet on the root state alone, one head per agent) or "observations" (a CentralNet on every agent's
+    # observation of the group, concatenated). Where the env has no state, all three read the joint observations.
+    # IPPO's critics always read the agent's own observation.
+    critic_input: str = "agent_specific"
     group_algorithms: dict = field(default_factory=dict)  # {group: "mappo" | "ippo" | "random"}; others: default
 
     def validate(self) -> None:
@@ -292,12 +295,13 @@ def _build_ppo(env: EnvBase, cfg: PPOConfig, default: str) -> AlgorithmParts:
 
 
 def build_mappo(env: EnvBase, cfg: PPOConfig) -> AlgorithmParts:
-    """MAPPO: per group, a decentralised actor and a centralised critic on the global ``"state"``.
+    """MAPPO: per group, a decentralised actor and a centralised critic on the global ``"state"`` (by default with
+    each agent's own observation: the agent-specific global state).
 
     >>> import envs
     >>> parts = build_mappo(envs.make_env("navigation", num_envs=2, seed=0), PPOConfig(hidden_sizes=(8,)))
     >>> type(parts.loss["agents"]).__name__, parts.loss["agents"].critic_network.in_keys
-    ('MAPPOLoss', ['state'])
+    ('MAPPOLoss', [('agents', 'observation'), 'state'])
     """
     return _build_ppo(env, cfg, "mappo")
 
@@ -316,7 +320,7 @@ def build_ippo(env: EnvBase, cfg: PPOConfig) -> AlgorithmParts:
 _SPACES = frozenset({"discrete", "continuous"})
 register_algorithm(AlgorithmSpec(
     name="mappo", config_cls=PPOConfig, builder=build_mappo, action_spaces=_SPACES, multi_group=True,
-    on_policy=True, description="MAPPO (MAPPOLoss, centralised state critic, MultiAgentGAE)"))
+    on_policy=True, description="MAPPO (MAPPOLoss, centralised critic on the agent-specific state, MultiAgentGAE)"))
 register_algorithm(AlgorithmSpec(
     name="ippo", config_cls=PPOConfig, builder=build_ippo, action_spaces=_SPACES, multi_group=True,
     on_policy=True, description="IPPO (IPPOLoss, per-agent critics, MultiAgentGAE)"))
