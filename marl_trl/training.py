@@ -367,7 +367,7 @@ def train(algorithm: str | Mapping[str, str], env=None, total_frames: int = 300_
     if ckpt is not None:
         frames, iteration, history = ckpt["frames"], ckpt["iteration"], list(ckpt["history"])
         wall_offset = history[-1]["wall_time"] if history else 0.0
-        _load_state(parts, optimizer, ckpt, train_env, buffer)
+        _load_state(parts, optimizer, ckpt, train_env, buffer, path=resume)
 
     log_path = Path(log_dir) if log_dir is not None else None
     if log_path is not None:
@@ -526,9 +526,35 @@ def _state(algorithm, cfg, parts, optimizer, frames, iteration, history, env_nam
     return state
 
 
-def _load_state(parts: AlgorithmParts, optimizer, ckpt: dict, env: EnvBase, buffer) -> None:
+def _load_losses(parts: AlgorithmParts, ckpt: dict, path) -> None:
+    """Load every loss's networks; a checkpoint whose networks do not fit the rebuilt ones is a ``ValueError``.
+
+    The key sets and shapes are compared first: a TorchRL ``LossModule`` reports "all keys matched" for a state dict
+    of differently named parameters and keeps its own.
+    """
     for g, loss in parts.losses().items():
-        loss.load_state_dict(ckpt["losses"][g])
+        want, got = loss.state_dict(), ckpt["losses"].get(g)
+        problem = None
+        if got is None:
+            problem = f"it has no networks for group {g!r} (it has {sorted(ckpt['losses'])})"
+        else:
+            missing, unexpected = sorted(set(want) - set(got)), sorted(set(got) - set(want))
+            shapes = [k for k in want if k in got and getattr(want[k], "shape", None) != getattr(got[k], "shape", None)]
+            if missing or unexpected or shapes:
+                problem = (f"missing {missing[:3]}, unexpected {unexpected[:3]}, other shapes {shapes[:3]}")
+        if problem is None:
+            try:
+                loss.load_state_dict(got)
+            except (KeyError, RuntimeError) as exc:
+                problem = str(exc).splitlines()[0][:300]
+        if problem is not None:
+            raise ValueError(f"checkpoint {path}: the stored networks of {ckpt['algorithm']!r} (group {g!r}) do not "
+                             f"fit the ones its config builds now (written by another marl-trl version or config?): "
+                             f"{problem}.")
+
+
+def _load_state(parts: AlgorithmParts, optimizer, ckpt: dict, env: EnvBase, buffer, path="checkpoint") -> None:
+    _load_losses(parts, ckpt, path)
     optimizer.load_state_dict(ckpt["optimizer"])
     if parts.exploration_module is not None and ckpt["exploration"]:
         parts.exploration_module.load_state_dict(ckpt["exploration"])
@@ -591,6 +617,5 @@ def policy_from_checkpoint(ckpt: dict, env: EnvBase, path="checkpoint") -> tuple
         raise ValueError(f"checkpoint {path} was trained on an env with layout {ckpt['env_signature']}, "
                          f"but the evaluation env has {sig}.")
     parts = build(spec.name, env, spec.config_cls(**ckpt["config"]))
-    for g, loss in parts.losses().items():
-        loss.load_state_dict(ckpt["losses"][g])
+    _load_losses(parts, ckpt, path)
     return parts.policy, parts

@@ -228,3 +228,16 @@ def test_mappo_critic_inputs(critic_input, in_keys):
     assert all(p.grad is not None for p in critic.parameters())
     with pytest.raises(ValueError, match="critic_input must be one of"):
         marl_trl.default_config("mappo", critic_input="everything")
+
+
+def test_a_checkpoint_whose_networks_do_not_fit_its_config_is_a_clear_error(tmp_path):
+    from marl_trl.checkpoint import save_checkpoint
+
+    result = marl_trl.train("mappo", env="navigation", critic_input="state", log_dir=tmp_path, **PPO_RUN)
+    ckpt = load_checkpoint(result.checkpoint)
+    ckpt["config"]["critic_input"] = "agent_specific"  # e.g. a checkpoint from before the default changed
+    save_checkpoint(tmp_path / "edited.pt", {k: v for k, v in ckpt.items() if k not in ("format", "version")})
+    with pytest.raises(ValueError, match=r"stored networks of 'mappo' \(group 'agents'\) do not fit"):
+        marl_trl.evaluate(str(tmp_path / "edited.pt"), episodes=4)
+    with pytest.raises(ValueError, match="do not fit"):
+        marl_trl.train("mappo", resume=str(tmp_path / "edited.pt"), total_frames=300, progress=False)

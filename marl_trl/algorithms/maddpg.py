@@ -299,7 +299,9 @@ class JointDDPGLoss(DDPGLoss):
     builder sets it once every group's loss exists.
     """
 
-    next_actors: dict = {}
+    def __init__(self, *args, next_actors: dict | None = None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.next_actors = dict(next_actors or {})
 
     def loss_value(self, tensordict: TensorDictBase):
         nxt = tensordict.get("next")
