@@ -62,6 +62,8 @@ RUNS: dict[str, tuple] = {
     "tag-mappo-vs-random": ({"adversaries": "mappo", "agents": "random"}, "simple_tag", {}, PPO_FAST,
                             (96_000, 1_000_000)),
     "tag-mappo-selfplay": ("mappo", "simple_tag", {}, PPO_FAST, (96_000, 1_000_000)),
+    "tag-maddpg-vs-random": ({"adversaries": "maddpg", "agents": "random"}, "simple_tag", {}, DDPG_FAST,
+                             (40_000, 400_000)),
     "pd-ippo": ("ippo", "matrix", {"preset": "prisoners_dilemma"}, PD, (25_000, 200_000)),
 }
 CATCH_REWARD = 10.0  # simple_tag: every adversary gets +10 per adversary/prey contact per step
@@ -233,8 +235,8 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     if args.merge:
         rows = load_rows(args.merge)
-        md = markdown(summarize(rows), "python benchmarks/train_actor_critic.py --seeds 0 --only <half> --out <part> "
-                                       "(two halves side by side on the 2 cores), then --merge")
+        md = markdown(summarize(rows), "python benchmarks/train_actor_critic.py --only <runs> --seeds <seeds> --out "
+                                       "<part> (two processes side by side on the 2 cores), then --merge <parts>")
         save(args.out or "actor_critic", {"rows": rows, "summary": summarize(rows)}, md)
         print(md)
         return
