@@ -10,8 +10,8 @@ eval env for an ``EnvBase`` it is handed). For context, the random/oracle return
 ``marl_trl.baselines.baseline_returns("simple_spread")`` (on our env) and a random-policy return on the wrapped env
 (reward parity of the two implementations).
 
-    python benchmarks/pettingzoo_vs_ours.py                      # 31,200 frames (13 batches), seed 0
-    python benchmarks/pettingzoo_vs_ours.py --frames 24000 --seed 1
+    python benchmarks/pettingzoo_vs_ours.py                      # 31,200 frames (13 batches), seeds 0 1 2
+    python benchmarks/pettingzoo_vs_ours.py --frames 24000 --seeds 1
 
 Writes benchmarks/results/pettingzoo_vs_ours.json and .md.
 """
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import statistics
 import time
 import warnings
 from pathlib import Path
@@ -73,65 +74,52 @@ def random_on_wrapped(episodes: int) -> dict:
     return {"episodes": episodes, "mean": float(r.mean()), "std": float(r.std(unbiased=False))}
 
 
+def _score(r: dict, b: dict) -> float:
+    return (r["eval_return"] - b["random"]) / (b["oracle"] - b["random"])
+
+
 def markdown(res: dict) -> str:
-    ours, pz = res["runs"]["ours"], res["runs"]["pettingzoo"]
-    b, rnd = res["baselines"], res["random_on_wrapped"]
-    diff = ours["eval_return"] - pz["eval_return"]
-
-    def _score(r):
-        return (r["eval_return"] - b["random"]) / (b["oracle"] - b["random"])
-
-    above = [_score(r) > 0 for r in (ours, pz)]
-    verdict = ("both learned past random" if all(above) else "neither beat random yet" if not any(above)
-               else "only one beat random")
-    sem = math.hypot(ours["eval_sem"], pz["eval_sem"])
-    lines = [f"Machine: {res['machine']}; torch threads 1; 2-core CPU shared with other jobs (wall-clock is noisy, "
-             f"each run once, one after the other).", "",
-             f"`marl_trl.train(\"mappo\", ...)`, seed {res['seed']}, {ours['frames']:,} frames "
-             f"({ours['iterations']} batch{'es' if ours['iterations'] > 1 else ''} of "
-             f"{res['config']['frames_per_batch']:,}), config "
-             f"`{ {k: v for k, v in res['config'].items() if k != 'num_envs'} }` (PPO_FAST of "
+    b, rnd, seeds = res["baselines"], res["random_on_wrapped"], res["seeds"]
+    first = res["runs"][0]["ours"]
+    lines = [f"Machine: {res['machine']}; torch threads 1; 2-core CPU shared with other jobs (wall-clock is noisy; "
+             f"the runs go one after the other).", "",
+             f"`marl_trl.train(\"mappo\", ...)` (default MAPPO critic: the agent-specific state), seeds {seeds}, "
+             f"{first['frames']:,} frames ({first['iterations']} batches of {res['config']['frames_per_batch']:,}), "
+             f"config `{ {k: v for k, v in res['config'].items() if k != 'num_envs'} }` (PPO_FAST of "
              f"benchmarks/train_actor_critic.py). Ours collects each batch as 96 envs x 25 steps; the wrapped "
              f"PettingZoo env is a single env, so the same 2,400 frames are 2,400 serial steps. Greedy eval: "
              f"{res['eval_episodes']} episodes, eval seed {EVAL_SEED} (ours on a separate batched eval env; the "
-             f"wrapped env "
-             f"on its training env after training). Returns are per-agent (agents' mean reward summed over the "
-             f"25-step episode).", "",
-             "| env | frames | final eval return (mean ± std over episodes) | ± s.e.m. | normalized score | "
-             "last train return (exploring) | wall s (total) | loop s (collect + update) | collect s | "
-             "update s | collect frames/s |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for name, r in (("ours: `make_env(\"simple_spread\", num_envs=96)`", ours),
-                    ("mpe2 `simple_spread_v3` via `wrap_pettingzoo` (unbatched)", pz)):
-        score = (r["eval_return"] - b["random"]) / (b["oracle"] - b["random"])
-        lines.append(f"| {name} | {r['frames']:,} | {r['eval_return']:.2f} ± {r['eval_std']:.2f} | "
-                     f"{r['eval_sem']:.2f} | {score:.3f} | {r['train_return_last']:.2f} | {r['wall_s']:.1f} | "
-                     f"{r['loop_s']:.1f} | {r['collect_s']:.1f} | {r['update_s']:.1f} | {r['collect_fps']:,.0f} |")
-    lines += ["", f"Wall-clock ratio wrapped / ours: **{pz['wall_s'] / ours['wall_s']:.1f}×** in total "
-              f"(train + final eval), {pz['loop_s'] / ours['loop_s']:.1f}× for the training loop, "
-              f"{pz['collect_s'] / ours['collect_s']:.1f}× for collection alone; the PPO update (plus bookkeeping) "
-              f"takes "
-              f"{ours['update_s']:.1f} s on ours and {pz['update_s']:.1f} s on the wrapped env.", "",
-              f"Context (per-agent return, our env, {b.get('episodes', 1000)} episodes): random {b['random']:.2f}, "
-              f"oracle {b['oracle']:.2f} (normalized score 0 and 1). Random policy on the wrapped mpe2 env, "
-              f"{rnd['episodes']} episodes: {rnd['mean']:.2f} ± {rnd['std']:.2f} (reward parity check of the two "
-              f"implementations; the normalized score of the wrapped run uses our env's baselines).", "",
-              f"Same return within noise? Only loosely: one seed per env and a {ours['frames']:,}-frame budget, "
-              f"far from convergence. The difference of the final returns is {diff:+.2f}; the standard error of "
-              f"that difference over the {res['eval_episodes']} eval episodes alone is {sem:.2f}, but the dominant "
-              f"noise is "
-              f"seed-to-seed (different initial networks and trajectories; the two envs draw different episodes "
-              f"even with the same seed), which one seed cannot measure. Here the difference is "
-              f"{abs(diff) / sem:.1f} s.e.m. ({'within' if abs(diff) <= 2 * sem else 'outside'} 2 s.e.m.); "
-              f"normalized scores {_score(ours):.2f} (ours) and {_score(pz):.2f} (wrapped), so "
-              f"{verdict}. A real equivalence check needs several seeds per env and a longer budget."]
+             f"wrapped env on its training env after training). Returns are per-agent (agents' mean reward summed "
+             f"over the 25-step episode).", "",
+             "| seed | env | final eval return (mean ± std over episodes) | normalized score | wall s (total) | "
+             "loop s (collect + update) | collect s | update s | collect frames/s |",
+             "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for seed, runs in zip(seeds, res["runs"]):
+        for name, r in (("ours", runs["ours"]), ("mpe2 via `wrap_pettingzoo`", runs["pettingzoo"])):
+            lines.append(f"| {seed} | {name} | {r['eval_return']:.2f} ± {r['eval_std']:.2f} | {_score(r, b):.3f} | "
+                         f"{r['wall_s']:.1f} | {r['loop_s']:.1f} | {r['collect_s']:.1f} | {r['update_s']:.1f} | "
+                         f"{r['collect_fps']:,.0f} |")
+    ours = [r["ours"]["eval_return"] for r in res["runs"]]
+    pz = [r["pettingzoo"]["eval_return"] for r in res["runs"]]
+    ratio = [r["pettingzoo"]["wall_s"] / r["ours"]["wall_s"] for r in res["runs"]]
+    collect = [r["pettingzoo"]["collect_s"] / r["ours"]["collect_s"] for r in res["runs"]]
+    diff = statistics.mean(ours) - statistics.mean(pz)
+    spread = statistics.pstdev(ours + pz) if len(ours) > 1 else float("nan")
+    lines += ["", f"Final eval return over the seeds: ours {statistics.mean(ours):.2f} ± "
+              f"{statistics.pstdev(ours):.2f}, wrapped mpe2 {statistics.mean(pz):.2f} ± {statistics.pstdev(pz):.2f} "
+              f"(difference of the means {diff:+.2f}; seed-to-seed std of all runs {spread:.2f}). Wall-clock ratio "
+              f"wrapped / ours per seed: " + ", ".join(f"{x:.1f}×" for x in ratio) + " in total (train + final "
+              "eval); collection alone " + ", ".join(f"{x:.0f}×" for x in collect) + ".", "",
+              f"Context (per-agent return, our env, 1000 episodes): random {b['random']:.2f}, oracle "
+              f"{b['oracle']:.2f}. Random policy on the wrapped mpe2 env, {rnd['episodes']} episodes: "
+              f"{rnd['mean']:.2f} ± {rnd['std']:.2f} (reward parity of the two implementations)."]
     return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=31_200)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--eval-episodes", type=int, default=100)
     parser.add_argument("--random-episodes", type=int, default=100)
     parser.add_argument("--out", type=Path, default=RESULTS)
@@ -139,16 +127,18 @@ def main(argv=None) -> dict:
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore", message=".*PettingZoo.*")
     baselines = marl_trl.baselines.baseline_returns("simple_spread")
-    runs = {}
-    for contender in ("ours", "pettingzoo"):
-        runs[contender] = r = run(contender, args.frames, args.seed, args.eval_episodes)
-        print(f"{contender:>10}: eval {r['eval_return']:.2f} ± {r['eval_std']:.2f}  wall {r['wall_s']:.1f}s "
-              f"(loop {r['loop_s']:.1f}s, collect {r['collect_fps']:,.0f} frames/s)", flush=True)
-    res = {"machine": machine(), "torch_threads": 1, "seed": args.seed, "config": PPO_FAST,
+    all_runs = []
+    for seed in args.seeds:
+        runs = {}
+        for contender in ("ours", "pettingzoo"):
+            runs[contender] = r = run(contender, args.frames, seed, args.eval_episodes)
+            print(f"seed {seed} {contender:>10}: eval {r['eval_return']:.2f} ± {r['eval_std']:.2f}  wall "
+                  f"{r['wall_s']:.1f}s (loop {r['loop_s']:.1f}s, collect {r['collect_fps']:,.0f} frames/s)",
+                  flush=True)
+        all_runs.append(runs)
+    res = {"machine": machine(), "torch_threads": 1, "seeds": args.seeds, "config": PPO_FAST,
            "eval_episodes": args.eval_episodes, "eval_seed": EVAL_SEED, "baselines": baselines,
-           "random_on_wrapped": random_on_wrapped(args.random_episodes), "runs": runs,
-           "wall_ratio": runs["pettingzoo"]["wall_s"] / runs["ours"]["wall_s"],
-           "loop_ratio": runs["pettingzoo"]["loop_s"] / runs["ours"]["loop_s"]}
+           "random_on_wrapped": random_on_wrapped(args.random_episodes), "runs": all_runs}
     save("pettingzoo_vs_ours", res, markdown(res), args.out)
     print(markdown(res))
     return res
