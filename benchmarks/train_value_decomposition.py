@@ -39,6 +39,9 @@ RUNS = {
     "vdn:navigation+observe_agents": ("vdn", "navigation", {"observe_agents": True}, NAV),
     "iql:navigation+observe_agents": ("iql", "navigation", {"observe_agents": True}, NAV),
     "qmix:simple_spread": ("qmix", "simple_spread", {}, NAV),
+    # one run alone on the machine (--threads 2): the frames QMIX gets through in about 5 minutes
+    "qmix:navigation+observe_agents@360k": ("qmix", "navigation", {"observe_agents": True},
+                                            {**NAV, "total_frames": 360_000}),
 }
 
 
@@ -114,8 +117,9 @@ def summarize(rows: list[dict]) -> list[dict]:
     return out
 
 
-def markdown(summary: list[dict], command: str) -> str:
-    lines = [f"Command: `{command}` (2-core CPU, torch threads 1). Greedy eval: 100 episodes, eval seed 123.", "",
+def markdown(summary: list[dict], command: str, threads: int = 1) -> str:
+    lines = [f"Command: `{command}` (2-core CPU, torch threads {threads}). Greedy eval: 100 episodes, eval seed "
+             f"123.", "",
              "| run | seeds | frames | eval return (mean ± std) | normalized score (mean ± std) | median score | "
              "wall s (mean / max) | collect fps | loop fps |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for s in summary:
@@ -134,10 +138,11 @@ def main(argv=None) -> None:
     parser.add_argument("--quick", action="store_true", help="one seed, 20 iterations per run")
     parser.add_argument("--out", default="value_decomposition")
     parser.add_argument("--profile", action="store_true", help="only measure the env's share of a training run")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (2: one run alone on the machine)")
     parser.add_argument("--merge", nargs="+", default=None, metavar="NAME",
                         help="combine results/NAME.json files (runs split over processes) into --out")
     args = parser.parse_args(argv)
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     if args.merge:
         rows = load_rows(args.merge)
         md = markdown(summarize(rows), "python benchmarks/train_value_decomposition.py --only <half> --out <part> "
@@ -164,7 +169,7 @@ def main(argv=None) -> None:
             RESULTS.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"rows": rows, "summary": summarize(rows)}, indent=2))
     command = "python benchmarks/train_value_decomposition.py " + " ".join(argv or [])
-    md = markdown(summarize(rows), command.strip())
+    md = markdown(summarize(rows), command.strip(), args.threads)
     (RESULTS / f"{args.out}.md").write_text(md)
     print(md)
 
