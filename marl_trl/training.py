@@ -276,9 +276,9 @@ def train(algorithm: str | Mapping[str, str], env=None, total_frames: int = 300_
 
     Args:
         algorithm: a registered algorithm (``marl_trl.list_algorithms()``), or for the actor-critic families a
-            per-group mapping ``{group: algorithm or "random"}``: e.g. ``{"adversaries": "mappo", "agents":
-            "random"}`` trains the adversaries against uniformly random prey (see
-            ``marl_trl.algorithms.resolve_algorithm``).
+            per-group mapping ``{group: algorithm, "random", a checkpoint path or a policy module}``: e.g.
+            ``{"adversaries": "mappo", "agents": "random"}`` trains the adversaries against uniformly random prey
+            (see ``marl_trl.algorithms.resolve_algorithm``).
         env: a registered env name (default ``"navigation"``, or the checkpoint's env when resuming), a TorchRL
             ``EnvBase`` with group keys (e.g. ``marl_trl.wrap_pettingzoo(...)``)
             or a zero-argument factory of one.

@@ -492,7 +492,7 @@ def build(name: str | Mapping[str, str], env: EnvBase, config: Any | None = None
 
     Args:
         name: a registered algorithm (see :func:`list_algorithms`), or a per-group mapping
-            ``{group: algorithm or "random"}`` (see :func:`resolve_algorithm`).
+            ``{group: algorithm or fixed policy}`` (see :func:`resolve_algorithm`).
         env: the TorchRL env to train on (only its specs, group map and device are read).
         config: a config of the algorithm's config class; ``None`` uses the defaults.
         **overrides: config fields to replace (unknown fields raise a ``TypeError`` listing the valid ones).
@@ -612,7 +612,7 @@ def merge_plan(overrides: dict, plan: dict[str, str]) -> dict:
 
 
 def group_plan(env: EnvBase, cfg: Any, default: str) -> dict[str, str]:
-    """``{group: algorithm or "random"}`` for every group of ``env`` (in env order): ``cfg.group_algorithms`` where
+    """``{group: algorithm or fixed policy}`` for every group of ``env`` (in env order): ``cfg.group_algorithms`` where
     it names the group, else ``default``."""
     given = dict(getattr(cfg, "group_algorithms", None) or {})
     return {g: given.get(g, default) for g in env.group_map}

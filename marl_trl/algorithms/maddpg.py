@@ -3,8 +3,9 @@
 Built on ``torchrl.objectives.DDPGLoss`` (target actor and target critic, ``TD0`` targets) with ``SoftUpdate``
 target networks and the trainer's replay buffer. Every group gets its own actor, critic and loss (``set_keys`` per
 group) and learns from its own reward ``("next", g, "reward") [*B, n, 1]`` with per-agent done flags; the trainer
-sums the group losses under one optimiser. A group may be held fixed to uniform random actions
-(``algorithm={"adversaries": "maddpg", "agents": "random"}``).
+sums the group losses under one optimiser. A group may be held fixed to uniform random actions,
+a checkpoint's policy or a scripted module (``algorithm={"adversaries": "maddpg", "agents": "random"}``; see
+``resolve_algorithm``).
 
 - Critic: ``"maddpg"``: ``Q_i(x, a_1 .. a_n)``, a ``CentralNet`` over the root ``"state"`` (the group's joint
   observation when the env has no state) and every agent's action of the group, one head per agent. In an env with
@@ -130,7 +131,7 @@ class DDPGConfig(ConfigBase):
     loss_function: str = "l2"  # TD-error loss of the critic: "l2", "l1" or "smooth_l1"
     max_grad_norm: float | None = 0.5  # clip the global gradient norm (the MADDPG authors' code: 0.5)
     optimizer: str = "adam"  # "adam" or "rmsprop"
-    group_algorithms: dict = field(default_factory=dict)  # {group: "maddpg" | "iddpg" | "random"}; others: default
+    group_algorithms: dict = field(default_factory=dict)  # {group: "maddpg" | "iddpg" | fixed policy}; others: default
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first field whose value makes no sense."""

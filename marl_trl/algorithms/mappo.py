@@ -3,8 +3,9 @@
 Built on ``torchrl.objectives.multiagent.MAPPOLoss`` / ``IPPOLoss`` (``ClipPPOLoss`` with per-agent advantage
 normalisation and an optional ``ValueNorm``) and ``MultiAgentGAE``. Every group of the env gets its own actor, critic
 and loss (``set_keys`` per group) and learns from its own reward ``("next", g, "reward") [*B, n, 1]``; the trainer
-sums the group losses under one optimiser. A group may also be held fixed to uniform random actions
-(``algorithm={"adversaries": "mappo", "agents": "random"}`` or ``group_algorithms={"agents": "random"}``).
+sums the group losses under one optimiser. A group may also be held fixed to uniform random actions, a
+checkpoint's policy or a scripted module (``algorithm={"adversaries": "mappo", "agents": "random"}`` or
+``group_algorithms={"agents": "runs/prey/checkpoint.pt"}``; see ``resolve_algorithm``).
 
 - Actor (both): ``AgentNet`` (``MultiAgentMLP``, shared parameters, one-hot agent id) on the agent's own observation.
   Discrete actions: ``ProbabilisticActor`` with ``torch.distributions.Categorical`` over logits; continuous
@@ -125,7 +126,7 @@ class PPOConfig(ConfigBase):
     # observation of the group, concatenated). Where the env has no state, all three read the joint observations.
     # IPPO's critics always read the agent's own observation.
     critic_input: str = "agent_specific"
-    group_algorithms: dict = field(default_factory=dict)  # {group: "mappo" | "ippo" | "random"}; others: default
+    group_algorithms: dict = field(default_factory=dict)  # {group: "mappo" | "ippo" | fixed policy}; others: default
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first field whose value makes no sense."""
