@@ -5,6 +5,8 @@ times, and the median is kept (these machines are noisy), so the ratios printed 
 
     python benchmarks/env_throughput.py                    # full table (make bench)
     python benchmarks/env_throughput.py --num-envs 32 1024 --repeats 3
+    python benchmarks/env_throughput.py --num-envs 1024 --envs simple_spread simple_spread_po simple_spread_po_masked \
+        simple_tag simple_tag_po --name env_throughput_po     # partial observability vs full observation
 
 Writes benchmarks/results/env_throughput.json and .md.
 """
@@ -21,11 +23,31 @@ import torch
 from results_io import RESULTS, machine, save  # benchmarks/ is on sys.path
 
 import envs
+from marl_trl import mpe2_module
+
+#: benchmarked variants: label -> (registered env, kwargs). ``*_po`` rows are mpe2 1.2's partial observability, timed
+#: beside the full-observation env they derive from (``FULL_OF``), whose throughput they are divided by.
+VARIANTS = {
+    "navigation": ("navigation", {}),
+    "simple_spread": ("simple_spread", {}),
+    "simple_spread_po": ("simple_spread", {"num_agent_neighbors": 1, "num_landmark_neighbors": 2, "radius": 0.8}),
+    "simple_spread_po_masked": ("simple_spread", {"N": 3, "num_agent_neighbors": 1, "radius": 0.8,
+                                                  "knn_mode": "masked"}),
+    "simple_tag": ("simple_tag", {}),
+    "simple_tag_po": ("simple_tag", {"num_agent_neighbors": 2, "radius": 0.8}),
+}
+FULL_OF = {"simple_spread_po": "simple_spread", "simple_spread_po_masked": "simple_spread", "simple_tag_po": "simple_tag"}
 
 
-def time_raw_core(name: str, num_envs: int, steps: int) -> float:
+def make_variant(label: str, num_envs: int, torchrl: bool = True):
+    name, kwargs = VARIANTS[label]
+    maker = envs.make_env if torchrl else envs.make_core
+    return maker(name, num_envs=num_envs, seed=0, **kwargs)
+
+
+def time_raw_core(label: str, num_envs: int, steps: int) -> float:
     """(a) the numpy core alone: random actions, reset of finished rows, `steps` batched steps."""
-    core = envs.make_core(name, num_envs=num_envs, seed=0)
+    core = make_variant(label, num_envs, torchrl=False)
     rng = np.random.default_rng(0)
     start = time.perf_counter()
     for _ in range(steps):
@@ -53,10 +75,8 @@ def time_envbase_step(env, steps: int) -> float:
 
 
 def time_mpe2_serial(steps: int) -> float:
-    """(d) mpe2.simple_spread_v3 (3 agents), one env stepped after the other."""
-    from mpe2 import simple_spread_v3
-
-    env = simple_spread_v3.parallel_env(N=3, max_cycles=25)
+    """(d) mpe2's simple_spread (``simple_spread_v4`` on mpe2 1.2; 3 agents), one env stepped after the other."""
+    env = mpe2_module("simple_spread").parallel_env(N=3, max_cycles=25)
     env.reset(seed=0)
     for a in env.possible_agents:
         env.action_space(a).seed(0)
@@ -86,9 +106,11 @@ def steps_for(num_envs: int) -> int:
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 32, 1024, 8192])
-    parser.add_argument("--envs", nargs="+", default=["navigation", "simple_spread"])
+    parser.add_argument("--envs", nargs="+", default=["navigation", "simple_spread", "simple_spread_po"],
+                        choices=sorted(VARIANTS), help="variants to time (a *_po row needs its full env too)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--name", default="env_throughput", help="results file stem under --out")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)  # same for every contender: the numpy cores are single-threaded
 
@@ -103,7 +125,10 @@ def main(argv=None) -> dict:
     rows = []
     for B in args.num_envs:
         steps = steps_for(B)
-        ours = {name: envs.make_env(name, num_envs=B, seed=0) for name in args.envs}
+        missing = sorted({FULL_OF[v] for v in args.envs if v in FULL_OF} - set(args.envs))
+        if missing:
+            parser.error(f"partial-observability rows are divided by their full env's; add {missing} to --envs")
+        ours = {label: make_variant(label, B) for label in args.envs}
         vmas = make_vmas(B)
         for env in [*ours.values(), vmas]:
             if env is not None:
@@ -128,11 +153,15 @@ def main(argv=None) -> dict:
                    "vmas_sps": med.get("vmas"), "mpe2_serial_sps": mpe2_sps}
             row["x_vmas"] = row["envbase_sps"] / row["vmas_sps"] if row["vmas_sps"] else None
             row["x_mpe2"] = row["envbase_sps"] / mpe2_sps if mpe2_sps else None
+            full = FULL_OF.get(name)
+            row["kwargs"] = VARIANTS[name][1]
+            # ratio of medians over the same interleaved rounds: this variant's rollout vs its full-observation env's
+            row["x_full_obs"] = med[f"{name}/envbase"] / med[f"{full}/envbase"] if full else None
             rows.append(row)
             print(format_row(row), flush=True)
 
     result = {"machine": machine(), "torch_threads": 1, "repeats": args.repeats, "rows": rows}
-    save("env_throughput", result, markdown(result), args.out)
+    save(args.name, result, markdown(result), args.out)
     print(markdown(result))
     return result
 
@@ -145,20 +174,27 @@ def format_row(r: dict) -> str:
     return (f"{r['env']:>14} B={r['num_envs']:>5}  raw {_fmt(r['raw_sps']):>11}/s  "
             f"EnvBase {_fmt(r['envbase_sps']):>11}/s (overhead {r['envbase_overhead']:+.0%}; "
             f"step alone {r['step_overhead']:+.0%})  VmasEnv {_fmt(r['vmas_sps']):>10}/s  "
-            f"x{_fmt(r['x_vmas'], '.1f')}  mpe2 x{_fmt(r['x_mpe2'], ',.0f')}")
+            f"x{_fmt(r['x_vmas'], '.1f')}  mpe2 x{_fmt(r['x_mpe2'], ',.0f')}"
+            + (f"  vs full obs x{r['x_full_obs']:.2f}" if r.get("x_full_obs") else ""))
 
 
 def markdown(result: dict) -> str:
     lines = [f"Machine: {result['machine']}; torch threads 1; median of {result['repeats']} interleaved runs; "
              "random policy; env-steps/s (one env of the batch advanced once).", "",
              "| env | num_envs | (a) raw core | (b) EnvBase.rollout | rollout overhead over (a) | EnvBase.step "
-             "overhead over (a) | (c) VmasEnv simple_spread | (b)/(c) | (d) mpe2 serial | (b)/(d) |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "overhead over (a) | (c) VmasEnv simple_spread | (b)/(c) | (d) mpe2 serial | (b)/(d) | (b) vs the "
+             "full-observation env |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in result["rows"]:
         lines.append(f"| {r['env']} | {r['num_envs']} | {_fmt(r['raw_sps'])} | {_fmt(r['envbase_sps'])} | "
                      f"{r['envbase_overhead']:+.0%} | {r['step_overhead']:+.0%} | {_fmt(r['vmas_sps'])} | "
                      f"{_fmt(r['x_vmas'], '.1f')}× | "
-                     f"{_fmt(r['mpe2_serial_sps'])} | {_fmt(r['x_mpe2'], ',.0f')}× |")
+                     f"{_fmt(r['mpe2_serial_sps'])} | {_fmt(r['x_mpe2'], ',.0f')}× | "
+                     f"{_fmt(r.get('x_full_obs'), '.2f')}{'×' if r.get('x_full_obs') else ''} |")
+    variants = [f"`{label}` = {VARIANTS[label][0]}({', '.join(f'{k}={v!r}' for k, v in VARIANTS[label][1].items())})"
+                for label in sorted({r["env"] for r in result["rows"]}) if VARIANTS.get(label, (0, {}))[1]]
+    if variants:
+        lines += ["", "Variants: " + "; ".join(variants) + "."]
     return "\n".join(lines) + "\n"
 
 

@@ -1,5 +1,5 @@
-"""The same MAPPO run on our batched simple_spread and on mpe2's simple_spread_v3 through ``marl_trl.wrap_pettingzoo``:
-final greedy return (per-agent) and wall-clock.
+"""The same MAPPO run on our batched simple_spread and on mpe2's (``simple_spread_v4`` on mpe2 1.2) through
+``marl_trl.wrap_pettingzoo``: final greedy return (per-agent) and wall-clock.
 
 Both runs are ``marl_trl.train("mappo", ...)`` with the same config (benchmarks/train_actor_critic.py's PPO_FAST:
 2,400 frames per batch in minibatches of 800, 10 epochs, lr 3e-3, gamma = lambda = 0.9, no value clipping), the same
@@ -39,9 +39,7 @@ EVAL_SEED = 123
 
 
 def make_wrapped(seed: int):
-    from mpe2 import simple_spread_v3
-
-    env = marl_trl.wrap_pettingzoo(simple_spread_v3.parallel_env(N=3, max_cycles=25))
+    env = marl_trl.wrap_pettingzoo(marl_trl.mpe2_module("simple_spread").parallel_env(N=3, max_cycles=25))
     env.set_seed(seed)
     return env
 
@@ -58,7 +56,8 @@ def run(contender: str, frames: int, seed: int, eval_episodes: int) -> dict:
     collect_s = sum((h["frames"] - p) / h["collect_fps"] for h, p in zip(hist, prev))
     train_returns = [h["train/episode_return"] for h in hist if "train/episode_return" in h]
     return {"contender": contender, "env": "marl_trl.make_env('simple_spread', num_envs=96)" if contender == "ours"
-            else "marl_trl.wrap_pettingzoo(mpe2.simple_spread_v3.parallel_env(N=3, max_cycles=25))",
+            else f"marl_trl.wrap_pettingzoo({marl_trl.mpe2_module('simple_spread').__name__}.parallel_env(N=3, "
+                 "max_cycles=25))",
             "frames": hist[-1]["frames"], "iterations": len(hist), "seed": seed,
             "eval_return": result.eval_return, "eval_std": result.eval_std,
             "eval_sem": result.eval_std / math.sqrt(eval_episodes),

@@ -86,8 +86,7 @@ class MultiAgentCoreEnv(EnvBase):
         if tensordict is not None:
             mask = self._reset_mask(tensordict)
         obs = self.core.reset(mask)
-        truncated = self.core.t >= self.core.max_steps
-        return self._output(obs, rewards=None, terminated=self.core.terminated, truncated=truncated)
+        return self._output(obs, rewards=None, terminated=self.core.terminated, truncated=self.core.truncated())
 
     def _reset_mask(self, tensordict: TensorDictBase) -> np.ndarray | None:
         masks = []

@@ -8,14 +8,18 @@
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
+import re
 import warnings
+from types import ModuleType
 
 from torchrl.envs import EnvBase, PettingZooWrapper
 
 import envs as _envs
 from envs.torchrl_env import MultiAgentCoreEnv
 
-__all__ = ["MultiAgentCoreEnv", "default_group_map", "list_envs", "make_env", "wrap_pettingzoo"]
+__all__ = ["MultiAgentCoreEnv", "default_group_map", "list_envs", "make_env", "mpe2_module", "wrap_pettingzoo"]
 
 
 def list_envs() -> list[str]:
@@ -73,8 +77,8 @@ def wrap_pettingzoo(parallel_env, group_map: dict[str, list[str]] | None = None,
     categorical actions, and our group naming (:func:`default_group_map`) unless ``group_map`` is given.
     Extra keywords go to ``PettingZooWrapper``.
 
-    >>> from mpe2 import simple_spread_v3
-    >>> env = wrap_pettingzoo(simple_spread_v3.parallel_env(N=3))
+    >>> from mpe2 import simple_spread_v4
+    >>> env = wrap_pettingzoo(simple_spread_v4.parallel_env(N=3))
     >>> env.group_map, env.observation_spec["state"].shape
     ({'agents': ['agent_0', 'agent_1', 'agent_2']}, torch.Size([54]))
     """
@@ -87,3 +91,33 @@ def wrap_pettingzoo(parallel_env, group_map: dict[str, list[str]] | None = None,
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="PettingZoo in TorchRL is tested")
         return PettingZooWrapper(parallel_env, group_map=group_map, **kwargs)
+
+
+def mpe2_module(name: str) -> ModuleType:
+    """The newest versioned module of the mpe2 env ``name`` that the installed mpe2 ships (``simple_spread_v4`` on
+    mpe2 1.2, ``simple_spread_v3`` on 1.1), so code that races or checks against mpe2 survives its renames.
+
+    mpe2 is not a dependency of marl-trl's envs; it comes with the ``test`` and ``bench`` extras.
+
+    Raises:
+        ImportError: mpe2 is not installed (the message says how to install it).
+        ValueError: the installed mpe2 has no env ``name`` (the message lists those it has).
+
+    >>> mpe2_module("simple_spread").__name__
+    'mpe2.simple_spread_v4'
+    >>> env = wrap_pettingzoo(mpe2_module("simple_tag").parallel_env())
+    >>> sorted(env.group_map)
+    ['adversaries', 'agents']
+    """
+    try:
+        import mpe2
+    except ImportError as exc:
+        raise ImportError("mpe2 is not installed; `pip install -e '.[test]'` (or `pip install mpe2`) brings it.") from exc
+    versions: dict[str, list[int]] = {}
+    for mod in pkgutil.iter_modules(mpe2.__path__):
+        match = re.fullmatch(r"(\w+?)_v(\d+)", mod.name)
+        if match:
+            versions.setdefault(match.group(1), []).append(int(match.group(2)))
+    if name not in versions:
+        raise ValueError(f"mpe2 {getattr(mpe2, '__version__', '?')} has no env {name!r}; it has {sorted(versions)}.")
+    return importlib.import_module(f"mpe2.{name}_v{max(versions[name])}")

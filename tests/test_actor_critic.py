@@ -106,7 +106,7 @@ def test_mappo_critic_reads_the_state_ippo_critic_the_observation():
     assert build("mappo", env, critic_input="state", **SMALL).loss["agents"].critic_network.in_keys == ["state"]
     assert build("ippo", env, **SMALL).loss["agents"].critic_network.in_keys == [("agents", "observation")]
     assert build("maddpg", env, **SMALL).loss["agents"].value_network.in_keys == ["state", ("agents", "action_onehot")]
-    stateless = marl_trl.wrap_pettingzoo(pytest.importorskip("mpe2.simple_spread_v3").parallel_env(),
+    stateless = marl_trl.wrap_pettingzoo(marl_trl.mpe2_module("simple_spread").parallel_env(),
                                          return_state=False)
     critic = build("mappo", stateless, **SMALL).loss["agents"].critic_network
     assert critic.in_keys == [("agents", "observation")]  # joint observation when there is no global state
@@ -269,8 +269,8 @@ def test_resume_restores_the_maddpg_replay_buffer_and_noise_schedule(tmp_path):
 
 
 def test_wrapped_pettingzoo_simple_tag_trains_both_groups():
-    simple_tag_v3 = pytest.importorskip("mpe2.simple_tag_v3")
-    env = marl_trl.wrap_pettingzoo(simple_tag_v3.parallel_env(max_cycles=25))
+    simple_tag = marl_trl.mpe2_module("simple_tag")
+    env = marl_trl.wrap_pettingzoo(simple_tag.parallel_env(max_cycles=25))
     assert sorted(env.group_map) == ["adversaries", "agents"]
     for name in ("mappo", "maddpg"):
         result = marl_trl.train(name, env=env, logger=None, **{

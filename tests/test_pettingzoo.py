@@ -55,8 +55,8 @@ def test_our_pettingzoo_env_through_torchrl_wrapper_equals_make_env():
 
 
 def test_wrap_pettingzoo_mpe2_simple_spread_layout():
-    simple_spread_v3 = pytest.importorskip("mpe2.simple_spread_v3")
-    env = marl_trl.wrap_pettingzoo(simple_spread_v3.parallel_env(N=3, max_cycles=25))
+    simple_spread = marl_trl.mpe2_module("simple_spread")
+    env = marl_trl.wrap_pettingzoo(simple_spread.parallel_env(N=3, max_cycles=25))
     check_env_specs(env)
     td = env.rollout(30, break_when_any_done=False)
     ours = marl_trl.make_env("simple_spread", num_envs=1).rollout(2)
@@ -68,7 +68,7 @@ def test_wrap_pettingzoo_mpe2_simple_spread_layout():
 
 
 def test_wrap_pettingzoo_groups_simple_tag_by_plural_prefix():
-    simple_tag_v3 = pytest.importorskip("mpe2.simple_tag_v3")
-    env = marl_trl.wrap_pettingzoo(simple_tag_v3.parallel_env())
+    simple_tag = marl_trl.mpe2_module("simple_tag")
+    env = marl_trl.wrap_pettingzoo(simple_tag.parallel_env())
     assert sorted(env.group_map) == ["adversaries", "agents"]
     assert sorted(env.group_map) == sorted(marl_trl.make_env("simple_tag").group_map)

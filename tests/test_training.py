@@ -56,8 +56,8 @@ def test_every_algorithm_trains_two_iterations_on_navigation(algorithm, tmp_path
 
 @pytest.mark.parametrize("algorithm", marl_trl.list_algorithms())
 def test_every_algorithm_trains_on_wrapped_mpe2_simple_spread(algorithm):
-    simple_spread_v3 = pytest.importorskip("mpe2.simple_spread_v3")
-    env = marl_trl.wrap_pettingzoo(simple_spread_v3.parallel_env(N=3, max_cycles=25))
+    simple_spread = marl_trl.mpe2_module("simple_spread")
+    env = marl_trl.wrap_pettingzoo(simple_spread.parallel_env(N=3, max_cycles=25))
     result = marl_trl.train(algorithm, env=env, **tiny(algorithm, num_envs=1, total_frames=50, frames_per_batch=25,
                                                        eval_episodes=2))
     assert [h["frames"] for h in result.history] == [25, 50]
@@ -180,7 +180,7 @@ def test_sigkill_then_resume_loses_at_most_one_interval(tmp_path):
 
 
 def test_tensorboard_logger_writes_event_files(tmp_path):
-    pytest.importorskip("tensorboard")
+    import tensorboard  # noqa: F401  (a test-extra dependency: missing means a failure, not a skip)
     marl_trl.train("iql", env="navigation", log_dir=tmp_path, logger="tensorboard", **TINY)
     assert list((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
 
@@ -205,8 +205,8 @@ def test_nan_loss_stops_training_naming_term_and_iteration_and_keeps_last_checkp
 
 
 def test_same_seed_same_history_on_a_given_pettingzoo_env():
-    simple_spread_v3 = pytest.importorskip("mpe2.simple_spread_v3")
-    runs = [marl_trl.train("iql", env=marl_trl.wrap_pettingzoo(simple_spread_v3.parallel_env(N=3, max_cycles=25)),
+    simple_spread = marl_trl.mpe2_module("simple_spread")
+    runs = [marl_trl.train("iql", env=marl_trl.wrap_pettingzoo(simple_spread.parallel_env(N=3, max_cycles=25)),
                            seed=5, **{**TINY, "num_envs": 1, "total_frames": 50, "frames_per_batch": 25,
                                       "eval_episodes": 2}) for _ in range(2)]
     assert strip_timing(runs[0].history) == strip_timing(runs[1].history)

@@ -76,6 +76,13 @@ def check_positive_int(name: str, value, minimum: int = 1) -> int:
     return int(value)
 
 
+def check_bool(name: str, value) -> bool:
+    """Return ``value`` as a bool, or raise a ``TypeError`` naming the argument when it is not one."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be a bool, got {value!r} of type {type(value).__name__}.")
+    return bool(value)
+
+
 def check_positive_float(name: str, value) -> float:
     """Return ``value`` as a float, or raise naming the argument when it is not a finite number > 0."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
@@ -103,9 +110,7 @@ class BatchedCore:
                  continuous_actions: bool = False) -> None:
         self.num_envs = check_positive_int("num_envs", num_envs)
         self.max_steps = check_positive_int("max_steps", max_steps)
-        if not isinstance(continuous_actions, (bool, np.bool_)):
-            raise TypeError(f"continuous_actions must be a bool, got {continuous_actions!r}.")
-        self.continuous_actions = bool(continuous_actions)
+        self.continuous_actions = check_bool("continuous_actions", continuous_actions)
         self.groups: dict[str, GroupInfo] = {}
         self.state_dim = 0
         self.rng = np.random.default_rng(seed)
@@ -161,7 +166,7 @@ class BatchedCore:
         rewards, terminated = self._advance(checked)
         self.t += 1
         self.terminated = np.asarray(terminated, dtype=bool)
-        return StepResult(self.observe(), rewards, self.terminated.copy(), self.t >= self.max_steps)
+        return StepResult(self.observe(), rewards, self.terminated.copy(), self.truncated())
 
     def validate_actions(self, actions: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Return the actions as arrays of the right dtype (continuous ones clipped to their bounds), or raise."""
@@ -189,6 +194,11 @@ class BatchedCore:
             else:
                 out[g] = rng.integers(0, info.n_actions, (self.num_envs, info.n_agents))
         return out
+
+    def truncated(self) -> np.ndarray:
+        """``[B] bool``: rows cut off by the time limit. A row that terminates on its last allowed step is
+        terminated, not truncated (mpe2 1.2's rule)."""
+        return (self.t >= self.max_steps) & ~self.terminated
 
     def done(self) -> np.ndarray:
         """``[B] bool``: rows whose episode has ended (terminated or truncated)."""

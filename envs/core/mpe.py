@@ -46,10 +46,11 @@ All physics constants live in this module.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from .base import BatchedCore
+from .base import BatchedCore, check_bool
 from .render import draw_circles
 
 # ------------------------------------------------------------------------------- physics constants (mpe2 World)
@@ -190,8 +191,11 @@ class ParticleWorld:
                                    or self.pair_dist_min.max() / CONTACT_MARGIN < _SOFTPLUS_FAST_MAX)
 
     # ------------------------------------------------------------------------------------------------ controls
-    def controls(self, action: np.ndarray, continuous: bool) -> np.ndarray:
-        """Force ``[2, n, B]`` from discrete ``[B, n]`` indices or continuous ``[B, n, 5]`` actions in ``[0, 1]``."""
+    def controls(self, action: np.ndarray, continuous: bool, gain: np.ndarray | None = None) -> np.ndarray:
+        """Force ``[2, n, B]`` from discrete ``[B, n]`` indices or continuous ``[B, n, 5]`` actions in ``[0, 1]``.
+
+        ``gain`` (``[n, B]``) replaces the agents' accels row by row (a curriculum that slows some agents down).
+        """
         n = self.n_agents
         if continuous:
             a = np.asarray(action)
@@ -201,7 +205,9 @@ class ParticleWorld:
                 a, w_t = a.astype(np.float64), self._cont_w_t[np.dtype(np.float64)]
             # the difference is taken in the action's dtype, as mpe2 does, then scaled in float64.
             u = (w_t @ a.reshape(B, n * ACTION_DIM).T).reshape(2, n, B)  # [2, n, B]
-            return u * self._gain_col
+            return u * (self._gain_col if gain is None else gain)
+        if gain is not None:  # unit moves times the per-row gain: exactly mpe2's ``u *= sensitivity``
+            return np.take(DISCRETE_MOVES.T, action.T, axis=1) * gain  # [2, n, B]
         if self._uniform_accel:
             return np.take(self._table, action.T, axis=1)  # [2, n, B]
         return np.take(self._table, action.T + self._table_offset, axis=1)  # [2, n, B]
@@ -229,24 +235,145 @@ class ParticleWorld:
         force += u
         return force
 
-    def integrate(self, p: np.ndarray, v: np.ndarray, force: np.ndarray) -> None:
-        """Advance ``p [2, E, B]`` and ``v [2, n, B]`` in place by one step under ``force [2, n, B]``."""
+    def integrate(self, p: np.ndarray, v: np.ndarray, force: np.ndarray, max_speed: np.ndarray | None = None) -> None:
+        """Advance ``p [2, E, B]`` and ``v [2, n, B]`` in place by one step under ``force [2, n, B]``.
+
+        ``max_speed`` (``[n, B]``) replaces the agents' speed limits row by row.
+        """
         p[:, : self.n_agents] += v * DT  # position first, with the old velocity (mpe2's order)
         v *= 1.0 - DAMPING
         if MASS != 1.0:
             force /= MASS
         force *= DT
         v += force
-        if self._max_speed_col is not None:
+        limit = self._max_speed_col if max_speed is None else max_speed
+        if limit is not None:
             speed = norm2(v)  # [n, B]
             # factor is exactly 1 where speed <= max_speed, else max_speed / speed.
-            np.maximum(speed, self._max_speed_col, out=speed)
-            np.divide(self._max_speed_col, speed, out=speed)
+            np.maximum(speed, limit, out=speed)
+            np.divide(limit, speed, out=speed)
             v *= speed
 
-    def step(self, p: np.ndarray, v: np.ndarray, action: np.ndarray, continuous: bool) -> None:
-        """One mpe2 world step in place: controls, contact forces, integration."""
-        self.integrate(p, v, self.forces(p, self.controls(action, continuous)))
+    def step(self, p: np.ndarray, v: np.ndarray, action: np.ndarray, continuous: bool,
+             gain: np.ndarray | None = None, max_speed: np.ndarray | None = None) -> None:
+        """One mpe2 world step in place: controls, contact forces, integration (``gain``/``max_speed``: ``[n, B]``
+        per-row overrides of the agents' accels and speed limits)."""
+        self.integrate(p, v, self.forces(p, self.controls(action, continuous, gain)), max_speed)
+
+
+# ------------------------------------------------------------------------- partial observability (mpe2 1.2)
+KNN_MODES = ("compact", "masked")  #: how the visible entities fill an observation block (mpe2's ``knn_mode``)
+
+
+@dataclass(frozen=True)
+class Visibility:
+    """What each agent of an MPE core sees of the others (mpe2 1.2's partial-observability arguments).
+
+    An entity (another agent, or a landmark) is *visible* to an agent when it lies within ``radius`` (inclusive; no
+    limit when ``None``) and is among the ``k`` nearest of its kind that do (``num_agent_neighbors`` /
+    ``num_landmark_neighbors``; no cap when ``None``). With ``knn_mode="compact"`` a block has ``k`` slots (all
+    entities when ``k`` is ``None``) holding the visible entities nearest first, then zeros; with ``"masked"`` it
+    keeps the full observation's slots in index order and zeroes the hidden entities.
+    """
+
+    num_agent_neighbors: int | None = None
+    num_landmark_neighbors: int | None = None
+    radius: float | None = None
+    knn_mode: str = "compact"
+
+    @property
+    def agents_full(self) -> bool:
+        """Whether the other-agent block is the full observation's (no cap, no radius)."""
+        return self.num_agent_neighbors is None and self.radius is None
+
+    @property
+    def landmarks_full(self) -> bool:
+        return self.num_landmark_neighbors is None and self.radius is None
+
+    @property
+    def full(self) -> bool:
+        """Whether nothing is hidden (mpe2's default observation)."""
+        return self.agents_full and self.landmarks_full
+
+    def slots(self, k: int | None, n_entities: int) -> int:
+        """Number of slots of a block over ``n_entities`` entities capped at ``k``."""
+        return n_entities if (k is None or self.knn_mode == "masked") else k
+
+
+def check_visibility(num_agent_neighbors, num_landmark_neighbors, radius, knn_mode, *, n_other_agents: int,
+                     n_landmarks: int, landmark_word: str = "landmarks") -> Visibility:
+    """Validate mpe2 1.2's partial-observability arguments, raising a ``TypeError``/``ValueError`` naming the one
+    that does not fit and its valid range.
+
+    >>> check_visibility(1, None, 0.8, "masked", n_other_agents=2, n_landmarks=3).num_agent_neighbors
+    1
+    >>> check_visibility(3, None, None, "compact", n_other_agents=2, n_landmarks=3)
+    Traceback (most recent call last):
+    ...
+    ValueError: num_agent_neighbors must be None or an int in [0, 2] (the number of other agents), got 3.
+    """
+    ks = {}
+    for name, k, top, what in (("num_agent_neighbors", num_agent_neighbors, n_other_agents, "other agents"),
+                               ("num_landmark_neighbors", num_landmark_neighbors, n_landmarks, landmark_word)):
+        if k is None:
+            ks[name] = None
+            continue
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise TypeError(f"{name} must be None or an int in [0, {top}] (the number of {what}), got {k!r} of type "
+                            f"{type(k).__name__}.")
+        if not 0 <= k <= top:
+            raise ValueError(f"{name} must be None or an int in [0, {top}] (the number of {what}), got {k}.")
+        ks[name] = int(k)
+    if radius is not None:
+        if isinstance(radius, bool) or not isinstance(radius, (int, float, np.integer, np.floating)):
+            raise TypeError(f"radius must be None or a finite number > 0, got {radius!r} of type "
+                            f"{type(radius).__name__}.")
+        if not np.isfinite(radius) or radius <= 0:
+            raise ValueError(f"radius must be None or a finite number > 0, got {radius}.")
+        radius = float(radius)
+    if knn_mode not in KNN_MODES:
+        raise ValueError(f"knn_mode must be one of {list(KNN_MODES)}, got {knn_mode!r}.")
+    return Visibility(ks["num_agent_neighbors"], ks["num_landmark_neighbors"], radius, knn_mode)
+
+
+def visible_slots(rel: np.ndarray, k: int | None, vis: Visibility) -> tuple[np.ndarray, np.ndarray]:
+    """Which entity each slot of an observation block shows, from relative positions ``rel [B, a, M, 2]`` (``a``
+    observers, ``M`` entities each).
+
+    Returns ``(index [B, a, S], shown [B, a, S] bool)``: slot ``s`` of observer ``i`` holds entity ``index[.., s]``
+    when ``shown``, else zeros. Distances are Euclidean, as mpe2's ``np.linalg.norm``; ties keep index order.
+
+    >>> vis = Visibility(radius=1.5)
+    >>> rel = np.array([[[[2.0, 0.0], [0.5, 0.0], [0.0, 1.0]]]])  # one observer, three entities
+    >>> [a.tolist() for a in visible_slots(rel, 2, vis)]  # compact: nearest first, the far one hidden
+    [[[[1, 2]]], [[[True, True]]]]
+    >>> [a.tolist() for a in visible_slots(rel, 1, Visibility(radius=1.5, knn_mode="masked"))]
+    [[[[0, 1, 2]]], [[[False, True, False]]]]
+    """
+    B, a, M, _ = rel.shape
+    dist = np.sqrt(rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1])  # [B, a, M]
+    order = np.argsort(dist, axis=-1, kind="stable")  # nearest first
+    if vis.knn_mode == "compact":
+        index = order if k is None else order[..., :k]  # [B, a, S]
+        shown = np.ones(index.shape, dtype=bool)
+        if vis.radius is not None:  # the visible entities are a prefix of the sorted ones
+            shown &= np.take_along_axis(dist, index, axis=-1) <= vis.radius
+        return index, shown
+    index = np.broadcast_to(np.arange(M), (B, a, M))
+    shown = np.ones((B, a, M), dtype=bool) if vis.radius is None else dist <= vis.radius
+    if k is not None:
+        rank = np.empty_like(order)
+        np.put_along_axis(rank, order, np.broadcast_to(np.arange(M), order.shape), axis=-1)
+        shown &= rank < k
+    return index, shown
+
+
+def gather_slots(x: np.ndarray, index: np.ndarray, shown: np.ndarray) -> np.ndarray:
+    """``[B, a, S·2]``: the rows ``x [B, a, M, 2]`` that ``index``/``shown`` (see :func:`visible_slots`) pick, zeros
+    where nothing is shown, flattened slot by slot."""
+    out = np.take_along_axis(x, index[..., None], axis=2)  # [B, a, S, 2]
+    out = np.where(shown[..., None], out, 0.0)
+    return out.reshape(*out.shape[:2], 2 * out.shape[2])
 
 
 class MPECore(BatchedCore):
@@ -257,6 +384,46 @@ class MPECore(BatchedCore):
     """
 
     _state_fields = ("pos", "vel")
+    #: the task's curriculum stages, easiest first (mpe2's ``Scenario.CURRICULUM_STAGES``); ``()`` for none.
+    CURRICULUM_STAGES: tuple[dict, ...] = ()
+
+    def _init_options(self, curriculum, terminate_on_success, dynamic_rescaling) -> None:
+        """Validate and store mpe2 1.2's episode options (see the subclasses' cards)."""
+        self.curriculum = check_bool("curriculum", curriculum)
+        self.terminate_on_success = check_bool("terminate_on_success", terminate_on_success)
+        #: accepted for mpe2 1.2's signature: it only scales the radii mpe2's pygame renderer draws; nothing the
+        #: env computes depends on it, and our renderer always draws true radii.
+        self.dynamic_rescaling = check_bool("dynamic_rescaling", dynamic_rescaling)
+        self._curriculum_stage = 0
+
+    # --------------------------------------------------------------------------------------------- curriculum
+    @property
+    def curriculum_stage(self) -> int:
+        """The current curriculum stage (0 = easiest); stays 0 unless built with ``curriculum=True``."""
+        return self._curriculum_stage
+
+    @property
+    def n_curriculum_stages(self) -> int:
+        return len(self.CURRICULUM_STAGES)
+
+    def set_curriculum_stage(self, stage: int) -> None:
+        """Move to curriculum ``stage`` in ``[0, n_curriculum_stages − 1]`` (see the card for when it takes effect).
+
+        Raises ``ValueError`` when the core was built without ``curriculum=True`` or ``stage`` is out of range
+        (mpe2 clamps silently instead).
+        """
+        if not self.curriculum:
+            raise ValueError(f"{self.name} was built with curriculum=False, so it has no stages to set; build it "
+                             f"with curriculum=True.")
+        top = self.n_curriculum_stages - 1
+        if isinstance(stage, bool) or not isinstance(stage, (int, np.integer)) or not 0 <= stage <= top:
+            raise ValueError(f"curriculum stage must be an int in [0, {top}], got {stage!r}.")
+        self._curriculum_stage = int(stage)
+
+    def advance_curriculum(self) -> int:
+        """Move to the next curriculum stage (a no-op at the last one, as in mpe2); returns the stage now set."""
+        self.set_curriculum_stage(min(self._curriculum_stage + 1, self.n_curriculum_stages - 1))
+        return self._curriculum_stage
 
     def _init_world(self, world: ParticleWorld) -> None:
         self.world = world
