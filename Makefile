@@ -1,28 +1,34 @@
 # marl-trl: `make demo` runs the main job, `make test` the default test suite, `make bench` the env benchmark.
+# All three install the tested dependency set pinned in requirements.lock; `make lock` regenerates it from
+# pyproject.toml, `make test-latest` runs the suite on the newest versions pyproject allows (a separate venv).
 PYTHON ?= python3
 VENV ?= .venv
+LATEST_VENV ?= .venv-latest
+LOCK ?= requirements.lock
+# torch first, from the CPU wheel this machine keeps on disk, so no dependency pulls a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
+PIP_SPEC ?= pip==26.3.1
+UV_SPEC ?= uv==0.13.15
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 
-.PHONY: venv install install-test install-bench test demo bench clean
+.PHONY: venv install install-test install-bench test demo bench lock test-latest clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
-	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet "$(PIP_SPEC)"
 
-# torch first, from the pinned spec, so the project's `torch>=2.6` does not pull a multi-GB CUDA build.
 venv: $(PY)
 	$(PIP) install --quiet "$(TORCH_SPEC)"
 
 install: venv
-	$(PIP) install --quiet -e .
+	$(PIP) install --quiet -c $(LOCK) -e .
 
 install-test: venv
-	$(PIP) install --quiet -e ".[test]"
+	$(PIP) install --quiet -c $(LOCK) -e ".[test]"
 
 install-bench: venv
-	$(PIP) install --quiet -e ".[bench]"
+	$(PIP) install --quiet -c $(LOCK) -e ".[bench]"
 
 test: install-test
 	$(PY) -m pytest -q
@@ -33,5 +39,24 @@ demo: install
 bench: install-bench
 	$(PY) benchmarks/env_throughput.py
 
+# Regenerate the pins (every extra, for this platform and CPython 3.11) with uv's resolver. Local wheel folders
+# (pip's PIP_FIND_LINKS here) are passed to uv so that torch resolves to the CPU wheel, not PyPI's CUDA build.
+lock: venv
+	$(PIP) install --quiet "$(UV_SPEC)"
+	echo "$(TORCH_SPEC)" > $(VENV)/torch-pin.txt
+	links="$${UV_FIND_LINKS:-$${PIP_FIND_LINKS:-}}"; if [ -n "$$links" ]; then export UV_FIND_LINKS="$$links"; fi; \
+	$(VENV)/bin/uv pip compile pyproject.toml --extra test --extra bench --python-version 3.11 \
+		--constraint $(VENV)/torch-pin.txt --custom-compile-command "make lock" --no-emit-find-links \
+		--no-emit-index-url --quiet --output-file $(LOCK)
+
+# The newest releases pyproject.toml allows, in their own venv: how the next upstream break is found first.
+test-latest:
+	test -x $(LATEST_VENV)/bin/python || $(PYTHON) -m venv $(LATEST_VENV)
+	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(LATEST_VENV)/bin/python -m pip install --quiet "$(TORCH_SPEC)"
+	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e ".[test]"
+	$(LATEST_VENV)/bin/python -m pip list --format=freeze > $(LATEST_VENV)/versions.txt
+	$(LATEST_VENV)/bin/python -m pytest -q
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) $(LATEST_VENV) build *.egg-info

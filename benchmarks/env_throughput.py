@@ -36,7 +36,8 @@ VARIANTS = {
     "simple_tag": ("simple_tag", {}),
     "simple_tag_po": ("simple_tag", {"num_agent_neighbors": 2, "radius": 0.8}),
 }
-FULL_OF = {"simple_spread_po": "simple_spread", "simple_spread_po_masked": "simple_spread", "simple_tag_po": "simple_tag"}
+FULL_OF = {"simple_spread_po": "simple_spread", "simple_spread_po_masked": "simple_spread",
+           "simple_tag_po": "simple_tag"}
 
 
 def make_variant(label: str, num_envs: int, torchrl: bool = True):

@@ -94,6 +94,18 @@ class CoreParallelEnv(ParallelEnv):
             self.agents = []
         return obs, rewards, terminations, truncations, infos
 
+    # mpe2's raw envs carry these; ours are on the ParallelEnv itself (its ``unwrapped`` is itself).
+    @property
+    def curriculum_stage(self) -> int:
+        return self.core.curriculum_stage
+
+    def set_curriculum_stage(self, stage: int) -> None:
+        """Set the curriculum stage of an MPE env built with ``curriculum=True`` (its card says when it applies)."""
+        self.core.set_curriculum_stage(stage)
+
+    def advance_curriculum(self) -> int:
+        return self.core.advance_curriculum()
+
     def state(self) -> np.ndarray:
         return self.core.global_state()[0].astype(np.float32)
 

@@ -31,6 +31,7 @@ DONE_KEYS = ("done", "terminated", "truncated")
 _CPU = torch.device("cpu")
 
 
+
 def _flag_specs(shape) -> dict:
     return {k: Categorical(2, shape=shape, dtype=torch.bool) for k in DONE_KEYS}
 
@@ -76,6 +77,28 @@ class MultiAgentCoreEnv(EnvBase):
     @property
     def num_envs(self) -> int:
         return self.core.num_envs
+
+    # ------------------------------------------------------------------------------------------------ curriculum
+    @property
+    def curriculum_stage(self) -> int:
+        """The core's curriculum stage (0 for an env without one)."""
+        return self.core.curriculum_stage
+
+    def set_curriculum_stage(self, stage: int) -> None:
+        """Set the curriculum stage of an MPE env built with ``curriculum=True`` (its card says when it applies).
+
+        ``SerialEnv``/``ParallelEnv`` forward the call to every worker, ``TransformedEnv`` to its base env.
+
+        >>> import envs
+        >>> env = envs.make_env("simple_spread", num_envs=2, curriculum=True)
+        >>> env.set_curriculum_stage(1); env.curriculum_stage
+        1
+        """
+        self.core.set_curriculum_stage(stage)
+
+    def advance_curriculum(self) -> int:
+        """Move to the next curriculum stage (a no-op at the last); returns the stage now set."""
+        return self.core.advance_curriculum()
 
     # --------------------------------------------------------------------------------------------------- EnvBase
     def _set_seed(self, seed: int | None) -> None:

@@ -112,7 +112,8 @@ def mpe2_module(name: str) -> ModuleType:
     try:
         import mpe2
     except ImportError as exc:
-        raise ImportError("mpe2 is not installed; `pip install -e '.[test]'` (or `pip install mpe2`) brings it.") from exc
+        raise ImportError("mpe2 is not installed; `pip install -e '.[test]'` (or `pip install mpe2`) brings "
+                          "it.") from exc
     versions: dict[str, list[int]] = {}
     for mod in pkgutil.iter_modules(mpe2.__path__):
         match = re.fullmatch(r"(\w+?)_v(\d+)", mod.name)

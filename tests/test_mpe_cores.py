@@ -216,10 +216,86 @@ def test_small_configurations_run():
     (SimpleTag, {"num_adversaries": 0}, ValueError, "num_adversaries"),
     (SimpleTag, {"num_obstacles": -1}, ValueError, "num_obstacles"),
     (SimpleTag, {"continuous_actions": 1}, TypeError, "continuous_actions"),
+    (SimpleSpread, {"num_agent_neighbors": 3}, ValueError, r"num_agent_neighbors .*\[0, 2\]"),
+    (SimpleSpread, {"num_agent_neighbors": -1}, ValueError, r"num_agent_neighbors .*\[0, 2\]"),
+    (SimpleSpread, {"num_agent_neighbors": 1.0}, TypeError, "num_agent_neighbors"),
+    (SimpleSpread, {"num_landmark_neighbors": 4}, ValueError, r"num_landmark_neighbors .*\[0, 3\]"),
+    (SimpleSpread, {"radius": -0.5}, ValueError, r"radius .*> 0"),
+    (SimpleSpread, {"radius": 0.0}, ValueError, "radius"),
+    (SimpleSpread, {"radius": float("inf")}, ValueError, "radius"),
+    (SimpleSpread, {"radius": "far"}, TypeError, "radius"),
+    (SimpleSpread, {"knn_mode": "nearest"}, ValueError, r"knn_mode .*'compact', 'masked'"),
+    (SimpleSpread, {"curriculum": "yes"}, TypeError, "curriculum"),
+    (SimpleSpread, {"terminate_on_success": 1}, TypeError, "terminate_on_success"),
+    (SimpleSpread, {"dynamic_rescaling": None}, TypeError, "dynamic_rescaling"),
+    (SimpleTag, {"num_agent_neighbors": 4}, ValueError, r"num_agent_neighbors .*\[0, 3\]"),
+    (SimpleTag, {"num_landmark_neighbors": 3}, ValueError, r"num_landmark_neighbors .*\[0, 2\] \(the number of obst"),
+    (SimpleTag, {"radius": -1}, ValueError, "radius"),
+    (SimpleTag, {"knn_mode": None}, ValueError, "knn_mode"),
 ])
 def test_argument_validation(cls, kw, exc, word):
     with pytest.raises(exc, match=word):
         cls(num_envs=1, **kw)
+
+
+@pytest.mark.parametrize("cls,kw", [
+    (SimpleSpread, {"N": 4, "num_agent_neighbors": 2, "radius": 0.8, "knn_mode": "masked"}),
+    (SimpleSpread, {"num_agent_neighbors": 0, "num_landmark_neighbors": 1}),
+    (SimpleTag, {"num_good": 2, "num_agent_neighbors": 2, "radius": 0.6}),
+    (SimpleTag, {"num_good": 2, "num_landmark_neighbors": 1, "knn_mode": "masked"}),
+])
+def test_partial_observation_hides_but_state_stays_full(cls, kw):
+    """Same world, two observers: the global state is the full one, the observation a zero-padded selection of it."""
+    po = cls(num_envs=64, seed=3, **kw)
+    full = cls(num_envs=64, seed=3, **{k: v for k, v in kw.items() if k == "N" or k.startswith("num_good")})
+    full.set_state(po.get_state())
+    np.testing.assert_array_equal(po.global_state(), full.global_state())
+    obs_po, obs_full = po.observe(), full.observe()
+    for g, info in po.groups.items():
+        assert obs_po[g].shape == (64, info.n_agents, info.obs_dim)
+        np.testing.assert_array_equal(obs_po[g][..., :4], obs_full[g][..., :4])  # own velocity and position
+        # every non-zero entry of a partial observation appears in the full one of the same agent
+        for b, i in np.argwhere(np.ones(obs_po[g].shape[:2], bool))[:16]:
+            seen = obs_po[g][b, i][obs_po[g][b, i] != 0]
+            assert np.isin(seen, obs_full[g][b, i]).all()
+    assert any(np.count_nonzero(obs_po[g]) < np.count_nonzero(obs_full[g]) for g in po.groups), "something is hidden"
+
+
+def test_compact_slots_are_nearest_first_and_radius_inclusive():
+    core = SimpleSpread(num_envs=1, seed=0, N=4, num_agent_neighbors=2, radius=1.0)
+    # agent 0 at the origin; others at distance 0.9 (x), 0.5 (y), 1.0 exactly (-x): 0.5 first, then 0.9.
+    place(core, [[0, 0], [0.9, 0], [0, 0.5], [-1.0, 0], [3, 3], [3, 3], [3, 3], [3, 3]])
+    obs = core.observe()["agents"][0, 0]
+    others = obs[4 + 2 * 4: 4 + 2 * 4 + 4]
+    np.testing.assert_allclose(others, [0, 0.5, 0.9, 0])
+    masked = SimpleSpread(num_envs=1, seed=0, N=4, num_agent_neighbors=3, radius=1.0, knn_mode="masked")
+    place(masked, [[0, 0], [0.9, 0], [0, 0.5], [-1.0, 0], [3, 3], [3, 3], [3, 3], [3, 3]])
+    others = masked.observe()["agents"][0, 0, 4 + 8: 4 + 8 + 6]
+    np.testing.assert_allclose(others, [0.9, 0, 0, 0.5, -1.0, 0])  # index order; 1.0 is within the radius
+    lm = masked.observe()["agents"][0, 0, 4: 4 + 8]
+    assert not lm.any(), "landmarks 3√2 away are hidden"
+
+
+def test_success_on_the_last_step_terminates_instead_of_truncating():
+    core = SimpleSpread(num_envs=2, seed=0, N=1, max_cycles=1, terminate_on_success=True)
+    place(core, [[0.0, 0.0], [0.05, 0.0]])  # row 0: the agent sits on its landmark
+    out = core.step(noop(core))
+    assert out.terminated.tolist() == [True, False] and out.truncated.tolist() == [False, True]
+    assert core.done().all()
+
+
+def test_curriculum_stage_errors():
+    core = SimpleSpread(num_envs=1, seed=0)
+    with pytest.raises(ValueError, match="curriculum=False"):
+        core.set_curriculum_stage(1)
+    staged = SimpleTag(num_envs=1, seed=0, curriculum=True)
+    for bad in (3, -1, 1.0, True):
+        with pytest.raises(ValueError, match=r"stage must be an int in \[0, 2\]"):
+            staged.set_curriculum_stage(bad)
+    assert staged.curriculum_stage == 0
+    from envs.core.navigation import Navigation
+    with pytest.raises(ValueError, match="has no curriculum"):
+        Navigation(num_envs=1).set_curriculum_stage(0)
 
 
 def test_render():

@@ -103,6 +103,20 @@ def test_serial_and_parallel_env_of_batched_envs():
         par.close()
 
 
+def test_curriculum_through_the_torchrl_and_pettingzoo_faces():
+    make = functools.partial(marl_trl.make_env, "simple_tag", num_envs=2, seed=0, curriculum=True)
+    serial = SerialEnv(2, make)
+    serial.reset()
+    serial.set_curriculum_stage(2)  # forwarded to every worker
+    assert serial.curriculum_stage == [2, 2]
+    serial.reset()
+    assert all(env.core.prey_speed_factor.tolist() == [1.0, 1.0] for env in serial._envs)
+    pz = envs.parallel_env("simple_spread", curriculum=True)
+    assert pz.advance_curriculum() == 1 and pz.curriculum_stage == 1
+    with pytest.raises(ValueError, match="has no curriculum"):
+        marl_trl.make_env("navigation").advance_curriculum()
+
+
 def test_collector_with_random_policy():
     env = marl_trl.make_env("navigation", num_envs=4, seed=0)
     policy = marl_trl.baselines.make_policy("random", env)

@@ -103,6 +103,8 @@ class BatchedCore:
     """
 
     name: ClassVar[str] = ""
+    #: the task's curriculum stages, easiest first (mpe2's ``Scenario.CURRICULUM_STAGES``); ``()`` for none.
+    CURRICULUM_STAGES: ClassVar[tuple[dict, ...]] = ()
     #: names of the attributes that hold per-row state, each batch-first; ``t`` and ``done_flag`` are added.
     _state_fields: tuple[str, ...] = ()
 
@@ -118,6 +120,8 @@ class BatchedCore:
         self.obs_dtype = np.float64
         self.t = np.zeros(self.num_envs, dtype=np.int64)  # per-row step counter
         self.terminated = np.zeros(self.num_envs, dtype=bool)  # last step's termination flag per row
+        self.curriculum = False  #: whether the curriculum stages apply (a subclass with stages sets it)
+        self._curriculum_stage = 0
 
     # ----------------------------------------------------------------------------------------------- set-up helpers
     def _set_groups(self, *groups: GroupInfo) -> None:
@@ -167,6 +171,38 @@ class BatchedCore:
         self.t += 1
         self.terminated = np.asarray(terminated, dtype=bool)
         return StepResult(self.observe(), rewards, self.terminated.copy(), self.truncated())
+
+    # --------------------------------------------------------------------------------------------- curriculum
+    @property
+    def curriculum_stage(self) -> int:
+        """The current curriculum stage (0 = easiest); stays 0 unless built with ``curriculum=True``."""
+        return self._curriculum_stage
+
+    @property
+    def n_curriculum_stages(self) -> int:
+        return len(self.CURRICULUM_STAGES)
+
+    def set_curriculum_stage(self, stage: int) -> None:
+        """Move to curriculum ``stage`` in ``[0, n_curriculum_stages − 1]`` (see the card for when it takes effect).
+
+        Raises ``ValueError`` when the core was built without ``curriculum=True`` or ``stage`` is out of range
+        (mpe2 clamps silently instead).
+        """
+        if not self.CURRICULUM_STAGES:
+            raise ValueError(f"env {self.name!r} has no curriculum; simple_spread and simple_tag have one (build them "
+                             f"with curriculum=True).")
+        if not self.curriculum:
+            raise ValueError(f"{self.name} was built with curriculum=False, so it has no stages to set; build it "
+                             f"with curriculum=True.")
+        top = self.n_curriculum_stages - 1
+        if isinstance(stage, bool) or not isinstance(stage, (int, np.integer)) or not 0 <= stage <= top:
+            raise ValueError(f"curriculum stage must be an int in [0, {top}], got {stage!r}.")
+        self._curriculum_stage = int(stage)
+
+    def advance_curriculum(self) -> int:
+        """Move to the next curriculum stage (a no-op at the last one, as in mpe2); returns the stage now set."""
+        self.set_curriculum_stage(min(self._curriculum_stage + 1, max(self.n_curriculum_stages - 1, 0)))
+        return self._curriculum_stage
 
     def validate_actions(self, actions: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Return the actions as arrays of the right dtype (continuous ones clipped to their bounds), or raise."""

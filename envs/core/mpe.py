@@ -384,9 +384,6 @@ class MPECore(BatchedCore):
     """
 
     _state_fields = ("pos", "vel")
-    #: the task's curriculum stages, easiest first (mpe2's ``Scenario.CURRICULUM_STAGES``); ``()`` for none.
-    CURRICULUM_STAGES: tuple[dict, ...] = ()
-
     def _init_options(self, curriculum, terminate_on_success, dynamic_rescaling) -> None:
         """Validate and store mpe2 1.2's episode options (see the subclasses' cards)."""
         self.curriculum = check_bool("curriculum", curriculum)
@@ -394,36 +391,6 @@ class MPECore(BatchedCore):
         #: accepted for mpe2 1.2's signature: it only scales the radii mpe2's pygame renderer draws; nothing the
         #: env computes depends on it, and our renderer always draws true radii.
         self.dynamic_rescaling = check_bool("dynamic_rescaling", dynamic_rescaling)
-        self._curriculum_stage = 0
-
-    # --------------------------------------------------------------------------------------------- curriculum
-    @property
-    def curriculum_stage(self) -> int:
-        """The current curriculum stage (0 = easiest); stays 0 unless built with ``curriculum=True``."""
-        return self._curriculum_stage
-
-    @property
-    def n_curriculum_stages(self) -> int:
-        return len(self.CURRICULUM_STAGES)
-
-    def set_curriculum_stage(self, stage: int) -> None:
-        """Move to curriculum ``stage`` in ``[0, n_curriculum_stages − 1]`` (see the card for when it takes effect).
-
-        Raises ``ValueError`` when the core was built without ``curriculum=True`` or ``stage`` is out of range
-        (mpe2 clamps silently instead).
-        """
-        if not self.curriculum:
-            raise ValueError(f"{self.name} was built with curriculum=False, so it has no stages to set; build it "
-                             f"with curriculum=True.")
-        top = self.n_curriculum_stages - 1
-        if isinstance(stage, bool) or not isinstance(stage, (int, np.integer)) or not 0 <= stage <= top:
-            raise ValueError(f"curriculum stage must be an int in [0, {top}], got {stage!r}.")
-        self._curriculum_stage = int(stage)
-
-    def advance_curriculum(self) -> int:
-        """Move to the next curriculum stage (a no-op at the last one, as in mpe2); returns the stage now set."""
-        self.set_curriculum_stage(min(self._curriculum_stage + 1, self.n_curriculum_stages - 1))
-        return self._curriculum_stage
 
     def _init_world(self, world: ParticleWorld) -> None:
         self.world = world

@@ -50,8 +50,18 @@ from __future__ import annotations
 import numpy as np
 
 from .base import GroupInfo, check_positive_int
-from .mpe import (ACTION_DIM, DIM_C, N_ACTIONS, MPECore, ParticleWorld, check_visibility, gather_slots, ordered_sum,
-                  pair_dist, visible_slots)
+from .mpe import (
+    ACTION_DIM,
+    DIM_C,
+    N_ACTIONS,
+    MPECore,
+    ParticleWorld,
+    check_visibility,
+    gather_slots,
+    ordered_sum,
+    pair_dist,
+    visible_slots,
+)
 
 AGENT_SIZE = 0.15  #: agent radius
 LANDMARK_SIZE = 0.05  #: landmark radius (mpe2's Entity default)
