@@ -336,44 +336,53 @@ def check_visibility(num_agent_neighbors, num_landmark_neighbors, radius, knn_mo
     return Visibility(ks["num_agent_neighbors"], ks["num_landmark_neighbors"], radius, knn_mode)
 
 
-def visible_slots(rel: np.ndarray, k: int | None, vis: Visibility) -> tuple[np.ndarray, np.ndarray]:
-    """Which entity each slot of an observation block shows, from relative positions ``rel [B, a, M, 2]`` (``a``
-    observers, ``M`` entities each).
+def slot_weights(rel: np.ndarray, k: int | None, vis: Visibility) -> np.ndarray:
+    """Which entity each slot of an observation block shows, from batch-last relative positions ``rel [2, a, M, B]``
+    (``a`` observers, ``M`` entities each): ``w [a, S, M, B]`` bool, ``w[i, s, j]`` when slot ``s`` of observer ``i``
+    holds entity ``j`` (no ``j`` for an empty slot).
 
-    Returns ``(index [B, a, S], shown [B, a, S] bool)``: slot ``s`` of observer ``i`` holds entity ``index[.., s]``
-    when ``shown``, else zeros. Distances are Euclidean, as mpe2's ``np.linalg.norm``; ties keep index order.
+    Distances are Euclidean, as mpe2's ``np.linalg.norm``; an entity's rank is the number of entities strictly
+    nearer, or as near with a lower index (a stable sort), computed by comparing all pairs over the batch at once.
 
-    >>> vis = Visibility(radius=1.5)
-    >>> rel = np.array([[[[2.0, 0.0], [0.5, 0.0], [0.0, 1.0]]]])  # one observer, three entities
-    >>> [a.tolist() for a in visible_slots(rel, 2, vis)]  # compact: nearest first, the far one hidden
-    [[[[1, 2]]], [[[True, True]]]]
-    >>> [a.tolist() for a in visible_slots(rel, 1, Visibility(radius=1.5, knn_mode="masked"))]
-    [[[[0, 1, 2]]], [[[False, True, False]]]]
+    >>> rel = np.array([[2.0, 0.5, 0.0], [0.0, 0.0, 1.0]])[:, None, :, None]  # one observer, three entities, B=1
+    >>> slot_weights(rel, 2, Visibility(radius=1.5))[0, :, :, 0].astype(int).tolist()  # nearest first, far hidden
+    [[0, 1, 0], [0, 0, 1]]
+    >>> slot_weights(rel, 1, Visibility(radius=1.5, knn_mode="masked"))[0, :, :, 0].astype(int).tolist()
+    [[0, 0, 0], [0, 1, 0], [0, 0, 0]]
     """
-    B, a, M, _ = rel.shape
-    dist = np.sqrt(rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1])  # [B, a, M]
-    order = np.argsort(dist, axis=-1, kind="stable")  # nearest first
+    M = rel.shape[2]
+    dist = norm2(rel)  # [a, M, B]
+    dj, dl = dist[:, :, None, :], dist[:, None, :, :]  # entity j against every other entity l
+    before = (dl < dj) | ((dl == dj) & _lower_triangle(M))  # [a, j, l, B]: l sorts before j
+    rank = before.sum(axis=2)  # [a, M, B]
+    visible = np.ones(dist.shape, dtype=bool) if k is None else rank < k
+    if vis.radius is not None:
+        visible &= dist <= vis.radius
+    slots = M if (k is None or vis.knn_mode == "masked") else k
     if vis.knn_mode == "compact":
-        index = order if k is None else order[..., :k]  # [B, a, S]
-        shown = np.ones(index.shape, dtype=bool)
-        if vis.radius is not None:  # the visible entities are a prefix of the sorted ones
-            shown &= np.take_along_axis(dist, index, axis=-1) <= vis.radius
-        return index, shown
-    index = np.broadcast_to(np.arange(M), (B, a, M))
-    shown = np.ones((B, a, M), dtype=bool) if vis.radius is None else dist <= vis.radius
-    if k is not None:
-        rank = np.empty_like(order)
-        np.put_along_axis(rank, order, np.broadcast_to(np.arange(M), order.shape), axis=-1)
-        shown &= rank < k
-    return index, shown
+        w = rank[:, None, :, :] == np.arange(slots)[None, :, None, None]  # [a, S, M, B]
+    else:
+        w = np.broadcast_to(np.eye(M, dtype=bool)[None, :, :, None], (rel.shape[1], M, M, rel.shape[3]))
+    return w & visible[:, None]
 
 
-def gather_slots(x: np.ndarray, index: np.ndarray, shown: np.ndarray) -> np.ndarray:
-    """``[B, a, S·2]``: the rows ``x [B, a, M, 2]`` that ``index``/``shown`` (see :func:`visible_slots`) pick, zeros
-    where nothing is shown, flattened slot by slot."""
-    out = np.take_along_axis(x, index[..., None], axis=2)  # [B, a, S, 2]
-    out = np.where(shown[..., None], out, 0.0)
-    return out.reshape(*out.shape[:2], 2 * out.shape[2])
+def _lower_triangle(m: int) -> np.ndarray:
+    """``[1, m, m, 1]`` bool, true where the column index is below the row index."""
+    return np.tri(m, k=-1, dtype=bool)[None, :, :, None]
+
+
+def fill_slots(out: np.ndarray, x: np.ndarray, w: np.ndarray | None = None) -> None:
+    """Write the slots ``w`` (see :func:`slot_weights`; ``None``: every entity in index order) pick from
+    ``x [2, a, M, B]`` into ``out [2·S, a, B]`` (rows ``x0, y0, x1, y1, ...``), zeros where a slot is empty. A slot
+    sums one value and exact zeros, so nothing is rounded."""
+    if w is not None:
+        x = (x[:, :, None, :, :] * w[None]).sum(axis=3)  # [2, a, S, B]
+    out.reshape(x.shape[2], 2, *out.shape[1:])[...] = x.transpose(2, 0, 1, 3)
+
+
+def slot_count(w: np.ndarray | None, x: np.ndarray) -> int:
+    """Number of slots :func:`fill_slots` writes for ``w`` over ``x [2, a, M, B]``."""
+    return x.shape[2] if w is None else w.shape[1]
 
 
 class MPECore(BatchedCore):

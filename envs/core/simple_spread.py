@@ -57,10 +57,11 @@ from .mpe import (
     MPECore,
     ParticleWorld,
     check_visibility,
-    gather_slots,
+    fill_slots,
     ordered_sum,
     pair_dist,
-    visible_slots,
+    slot_count,
+    slot_weights,
 )
 
 AGENT_SIZE = 0.15  #: agent radius
@@ -160,19 +161,19 @@ class SimpleSpread(MPECore):
         vis, n, B = self.visibility, self.N, self.num_envs
         if vis.full:
             return {"agents": self._apply(self._obs_m).reshape(B, n, self.obs_dim)}
-        pos = self.pos  # [B, 2N, 2]
-        own = pos[:, :n, None, :]  # [B, N, 1, 2]
-        landmarks = pos[:, None, n:, :] - own  # [B, N, N, 2]: landmark j relative to agent i
-        others = pos[:, self._others] - own  # [B, N, N-1, 2]: other agent j relative to agent i
-        blocks = [self.vel, pos[:, :n]]
-        for rel, k in ((landmarks, vis.num_landmark_neighbors), (others, vis.num_agent_neighbors)):
-            if k is None and vis.radius is None:
-                blocks.append(rel.reshape(B, n, -1))
-            else:
-                blocks.append(gather_slots(rel, *visible_slots(rel, k, vis)))
-        agent_slots = blocks[-1].shape[-1] // 2
-        blocks.append(np.zeros((B, n, DIM_C * agent_slots)))  # silent agents: their comm slots stay zero
-        return {"agents": np.concatenate(blocks, axis=-1).astype(self.obs_dtype, copy=False)}
+        p = self._p  # [2, 2N, B]: batch-last, so every product below loops over the batch
+        own = p[:, :n, None, :]  # [2, N, 1, B]
+        blocks = ((p[:, None, n:, :] - own, vis.num_landmark_neighbors),  # [2, N, N, B]: landmark j - agent i
+                  (p[:, self._others] - own, vis.num_agent_neighbors))  # [2, N, N-1, B]: other agent j - agent i
+        obs = np.zeros((self.obs_dim, n, B), dtype=self.obs_dtype)  # [obs_dim, N, B]; comm slots stay zero
+        obs[0:2], obs[2:4] = self._v, p[:, :n]
+        start = 4
+        for rel, k in blocks:
+            w = None if k is None and vis.radius is None else slot_weights(rel, k, vis)
+            width = 2 * slot_count(w, rel)
+            fill_slots(obs[start:start + width], rel, w)
+            start += width
+        return {"agents": np.ascontiguousarray(obs.transpose(2, 1, 0))}
 
     def global_state(self):
         return self._apply(self._obs_m)

@@ -55,7 +55,17 @@ from __future__ import annotations
 import numpy as np
 
 from .base import GroupInfo, check_positive_int
-from .mpe import ACTION_DIM, N_ACTIONS, MPECore, ParticleWorld, check_visibility, gather_slots, norm2, visible_slots
+from .mpe import (
+    ACTION_DIM,
+    N_ACTIONS,
+    MPECore,
+    ParticleWorld,
+    check_visibility,
+    fill_slots,
+    norm2,
+    slot_count,
+    slot_weights,
+)
 
 ADVERSARY_SIZE, GOOD_SIZE, OBSTACLE_SIZE = 0.075, 0.05, 0.2  #: radii
 ADVERSARY_ACCEL, GOOD_ACCEL = 3.0, 4.0  #: action-to-force gains
@@ -183,29 +193,32 @@ class SimpleTag(MPECore):
         if vis.full:
             return {"adversaries": self._apply(self._obs_m["adversaries"]).reshape(B, self.num_adversaries, -1),
                     "agents": self._apply(self._obs_m["agents"]).reshape(B, self.num_good, -1)}
-        n, pos, vel = self.n_agents, self.pos, self.vel  # [B, E, 2], [B, n, 2]
+        n, p, v = self.n_agents, self._p, self._v  # batch-last [2, E, B], [2, n, B]
         out = {}
         for g, ids in self._group_ids.items():
-            own = pos[:, ids, None, :]  # [B, a, 1, 2]
+            own = p[:, ids, None, :]  # [2, a, 1, B]
             others = self._others[ids]  # [a, n-1]
-            obstacles = pos[:, None, n:, :] - own  # [B, a, m, 2]
-            rel = pos[:, others] - own  # [B, a, n-1, 2]
-            other_vel = vel[:, others]  # [B, a, n-1, 2]
-            blocks = [vel[:, ids], pos[:, ids]]
-            blocks.append(obstacles.reshape(B, ids.size, -1) if vis.landmarks_full else
-                          gather_slots(obstacles, *visible_slots(obstacles, vis.num_landmark_neighbors, vis)))
-            prey_cols = self._prey_cols[g]
+            rel, other_vel = p[:, others] - own, v[:, others]  # [2, a, n-1, B]: positions relative to the agent
+            obstacles = p[:, None, n:, :] - own  # [2, a, m, B]
+            w_obstacles = None if vis.landmarks_full else slot_weights(obstacles, vis.num_landmark_neighbors, vis)
+            prey = self._prey_cols[g]
             if vis.agents_full:
-                blocks += [rel.reshape(B, ids.size, -1), other_vel[:, :, prey_cols].reshape(B, ids.size, -1)]
+                w_agents = w_vel = None
+                vel_src = other_vel[:, :, prey]
             else:
-                index, shown = visible_slots(rel, vis.num_agent_neighbors, vis)
-                blocks.append(gather_slots(rel, index, shown))
+                w_agents = slot_weights(rel, vis.num_agent_neighbors, vis)  # [a, S, n-1, B]
                 if vis.knn_mode == "compact":  # a velocity pair per slot: a visible prey's, else zeros
-                    blocks.append(gather_slots(other_vel, index, shown & np.take(self._prey_mask[g], index)))
+                    w_vel, vel_src = w_agents & self._prey_mask[g][None, None, :, None], other_vel
                 else:  # masked: a pair per other prey, zeros when hidden
-                    hidden_zero = np.where(shown[:, :, prey_cols, None], other_vel[:, :, prey_cols], 0.0)
-                    blocks.append(hidden_zero.reshape(B, ids.size, 2 * prey_cols.size))
-            out[g] = np.concatenate(blocks, axis=-1).astype(self.obs_dtype, copy=False)
+                    w_vel, vel_src = w_agents[:, prey][:, :, prey], other_vel[:, :, prey]
+            obs = np.zeros((self.obs_dims[g], ids.size, B), dtype=self.obs_dtype)  # [obs_dim, a, B]
+            obs[0:2], obs[2:4] = v[:, ids], p[:, ids]
+            start = 4
+            for x, w in ((obstacles, w_obstacles), (rel, w_agents), (vel_src, w_vel)):
+                width = 2 * slot_count(w, x)
+                fill_slots(obs[start:start + width], x, w)
+                start += width
+            out[g] = np.ascontiguousarray(obs.transpose(2, 1, 0))
         return out
 
     def global_state(self):
