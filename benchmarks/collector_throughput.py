@@ -159,7 +159,7 @@ def profile_iteration(iterations: int, seed: int = 0) -> dict:
     timers = Timers()
     patches = [(BatchedCore, "step", "core"), (BatchedCore, "reset", "core"),
                (MultiAgentCoreEnv, "_step", "env"), (MultiAgentCoreEnv, "_reset", "env"),
-               (ComputeAdvantages, "__call__", "gae"), (training, "_update", "update")]
+               (ComputeAdvantages, "__call__", "gae"), (training, "update", "update")]
     saved = []
     for owner, attr, name in patches:
         saved.append((owner, attr, owner.__dict__.get(attr)))
@@ -173,7 +173,8 @@ def profile_iteration(iterations: int, seed: int = 0) -> dict:
         frames = iterations * PPO_FAST["frames_per_batch"]
         start = time.perf_counter()
         result = marl_trl.train("mappo", env="navigation", seed=seed, total_frames=frames, progress=False,
-                                logger=None, eval_every=10**12, callback=lambda rec: snaps.append(timers.snapshot()),
+                                logger=None, eval_every=10**12,
+                                callback=lambda rec, run: snaps.append(timers.snapshot()),
                                 **PPO_FAST)
         total = time.perf_counter() - start
     finally:

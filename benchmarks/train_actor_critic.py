@@ -28,7 +28,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 import marl_trl
-from marl_trl.algorithms.common import make_fixed_policy
+from marl_trl.algorithms.groups import make_fixed_policy
 from marl_trl.evaluation import episode_returns
 
 RESULTS = Path(__file__).resolve().parent / "results"

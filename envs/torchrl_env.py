@@ -78,6 +78,15 @@ class MultiAgentCoreEnv(EnvBase):
     def num_envs(self) -> int:
         return self.core.num_envs
 
+    def rng_state(self) -> dict:
+        """The core's ``np.random.Generator`` state (plain values, for a checkpoint)."""
+        return self.core.rng.bit_generator.state
+
+    def set_rng_state(self, state: dict) -> None:
+        """Restore a :meth:`rng_state` and reset every row from it (the trainer's resume)."""
+        self.core.rng.bit_generator.state = state
+        self.core.reset()
+
     # ------------------------------------------------------------------------------------------------ curriculum
     @property
     def curriculum_stage(self) -> int:

@@ -13,7 +13,8 @@ from __future__ import annotations
 from . import algorithms, baselines
 from .algorithms import build, default_config, list_algorithms
 from .environments import default_group_map, list_envs, make_env, mpe2_module, wrap_pettingzoo
-from .training import TrainResult, evaluate, train
+from .evaluation import evaluate
+from .training import TrainResult, train
 
 __all__ = ["TrainResult", "algorithms", "baselines", "build", "default_config", "default_group_map", "evaluate",
            "list_algorithms", "list_envs", "make_env", "mpe2_module", "train", "wrap_pettingzoo"]

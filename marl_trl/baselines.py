@@ -1,7 +1,7 @@
 """Scripted baselines (random and a centralised oracle) and the normalized score every result is reported in.
 
 ``normalized score = (R − R_random) / (R_oracle − R_random)``: 0 is the random policy, 1 the oracle, where ``R`` is
-the mean episode return of the team (per-agent mean reward summed over the episode; see :mod:`marl_trl.evaluation`).
+the mean episode return of the team (per-agent mean reward summed over the episode; see :mod:`marl_trl.episodes`).
 
 The oracle (navigation and simple_spread) is centralised: each step it assigns agents to landmarks by the Hungarian
 algorithm (minimum total distance; exact enumeration of assignments for small teams, ``scipy`` beyond) and moves
@@ -36,7 +36,7 @@ from envs.core.mpe import DEFAULT_SENSITIVITY as SENSITIVITY
 from envs.core.mpe import DISCRETE_MOVES as MPE_MOVES
 from envs.core.navigation import MOVES as NAV_MOVES
 
-from .evaluation import episode_returns
+from .episodes import episode_returns, normalized
 
 __all__ = ["ORACLE_ENVS", "baseline_returns", "make_policy", "normalized_score"]
 
@@ -222,4 +222,4 @@ def normalized_score(env_name: str, episode_return: float, **env_kwargs) -> floa
         return None
     env_kwargs.pop("observe_agents", None)
     b = baseline_returns(env_name, **env_kwargs)
-    return (float(episode_return) - b["random"]) / (b["oracle"] - b["random"])
+    return normalized(episode_return, b["random"], b["oracle"])

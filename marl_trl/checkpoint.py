@@ -1,22 +1,32 @@
-"""Checkpoints: atomic writes, safe loading (``torch.load(weights_only=True)``), clear errors for bad files.
+"""Checkpoints: the file format and the run state.
 
 A checkpoint is a dict of tensors and plain Python values (no pickled objects), tagged with :data:`FORMAT` and
-:data:`VERSION`. It holds the algorithm name and config, the env's name, arguments and layout
+:data:`VERSION`, written atomically and loaded with ``torch.load(weights_only=True)``; a bad file is a
+``ValueError`` that says what is wrong. It holds the algorithm name and config, the env's name, arguments and layout
 (:func:`env_signature`), the loss modules' state (networks and target networks), the optimiser, the exploration
-schedule, counters, the history, the RNG states and, for off-policy algorithms, the replay buffer's storage.
+schedule, counters, the history, the RNG states (torch's, and the env's through its ``rng_state`` /
+``set_rng_state`` methods where it has them) and, for off-policy algorithms, the replay buffer's storage.
+
+:class:`RunState` is what a run carries from one iteration to the next; :meth:`RunState.state_dict` and
+:meth:`RunState.restore` are the two directions between it and a checkpoint. Nothing here builds algorithms (that
+is :mod:`marl_trl.algorithms.registry`, which reads checkpoints through this module).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import pickle
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import torch
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-__all__ = ["FORMAT", "VERSION", "env_signature", "load_checkpoint", "save_checkpoint"]
+__all__ = ["FORMAT", "POLICY_PLACEHOLDER", "VERSION", "RunState", "checkpointable_plan", "config_dict", "env_signature",
+           "load_checkpoint", "load_losses", "save_checkpoint"]
 
 FORMAT = "marl-trl-checkpoint"
 VERSION = 1
@@ -70,3 +80,132 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     if missing:
         raise ValueError(f"checkpoint {path} lacks the entries {missing}.")
     return data
+
+
+def config_dict(cfg) -> dict:
+    """The config as plain values for a checkpoint; policy modules in a per-group plan become a placeholder."""
+    out = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+    if out.get("group_algorithms"):
+        out["group_algorithms"] = checkpointable_plan(out["group_algorithms"])
+    return out
+
+
+#: what a checkpoint's config stores for a group held to a policy object (modules are not checkpointed).
+POLICY_PLACEHOLDER = "<policy object>"
+
+
+def checkpointable_plan(plan) -> dict[str, str]:
+    """A per-group plan with policy modules replaced by :data:`POLICY_PLACEHOLDER` (what a checkpoint stores)."""
+    return {g: POLICY_PLACEHOLDER if isinstance(a, TensorDictModuleBase) else a for g, a in plan.items()}
+
+
+def load_losses(parts, ckpt: dict, path="checkpoint") -> None:
+    """Load every loss's networks of ``parts`` (an ``AlgorithmParts``) from ``ckpt``; a checkpoint whose networks
+    do not fit the rebuilt ones is a ``ValueError``.
+
+    The key sets and shapes are compared first: a TorchRL ``LossModule`` reports "all keys matched" for a state dict
+    of differently named parameters and keeps its own.
+    """
+    for g, loss in parts.losses().items():
+        want, got = loss.state_dict(), ckpt["losses"].get(g)
+        problem = None
+        if got is None:
+            problem = f"it has no networks for group {g!r} (it has {sorted(ckpt['losses'])})"
+        else:
+            missing, unexpected = sorted(set(want) - set(got)), sorted(set(got) - set(want))
+            shapes = [k for k in want if k in got and getattr(want[k], "shape", None) != getattr(got[k], "shape", None)]
+            if missing or unexpected or shapes:
+                problem = f"missing {missing[:3]}, unexpected {unexpected[:3]}, other shapes {shapes[:3]}"
+        if problem is None:
+            try:
+                loss.load_state_dict(got)
+            except (KeyError, RuntimeError) as exc:
+                problem = str(exc).splitlines()[0][:300]
+        if problem is not None:
+            raise ValueError(f"checkpoint {path}: the stored networks of {ckpt['algorithm']!r} (group {g!r}) do not "
+                             f"fit the ones its config builds now (written by another marl-trl version or config?): "
+                             f"{problem}.")
+
+
+@dataclasses.dataclass
+class RunState:
+    """A training run between two iterations: what it trains, on what, and how far it got.
+
+    Attributes:
+        algorithm: the registry name.
+        config: the validated config.
+        parts: the ``AlgorithmParts`` (losses, policies, exploration, target updater).
+        optimizer: the optimiser over ``parts``.
+        env: the training env (its layout and, through ``rng_state``/``set_rng_state``, its generator).
+        env_name: the registered env name, or ``None`` for a given ``EnvBase``.
+        env_kwargs: the registered env's arguments.
+        seed: the run's seed.
+        num_envs: the training env's batch size.
+        buffer: the replay buffer (off-policy), else ``None``.
+        frames: env frames collected so far.
+        iteration: iterations done so far.
+        history: one record per iteration.
+    """
+
+    algorithm: str
+    config: Any
+    parts: Any
+    optimizer: torch.optim.Optimizer
+    env: EnvBase
+    env_name: str | None
+    env_kwargs: dict
+    seed: int
+    num_envs: int
+    buffer: Any | None = None
+    frames: int = 0
+    iteration: int = 0
+    history: list = dataclasses.field(default_factory=list)
+
+    def state_dict(self) -> dict:
+        """The checkpoint of this run (plain values and tensors only)."""
+        parts = self.parts
+        rng_state = getattr(self.env, "rng_state", None)
+        state = {
+            "algorithm": self.algorithm,
+            "config": config_dict(self.config),
+            "env_name": self.env_name,
+            "env_kwargs": dict(self.env_kwargs),
+            "env_signature": env_signature(self.env),
+            "seed": self.seed,
+            "num_envs": self.num_envs,
+            "frames": self.frames,
+            "iteration": self.iteration,
+            "history": self.history,
+            "losses": {g: loss.state_dict() for g, loss in parts.losses().items()},
+            "optimizer": self.optimizer.state_dict(),
+            "exploration": parts.exploration_module.state_dict() if parts.exploration_module is not None else {},
+            "target_counter": getattr(parts.target_updater, "counter", None),
+            "torch_rng": torch.get_rng_state(),
+            "env_rng": rng_state() if callable(rng_state) else None,
+        }
+        if self.buffer is not None and len(self.buffer):
+            state["buffer"] = self.buffer.state_dict()
+        return state
+
+    def save(self, path: str | os.PathLike) -> Path:
+        return save_checkpoint(path, self.state_dict())
+
+    def restore(self, ckpt: dict, path="checkpoint") -> None:
+        """Continue from ``ckpt``: counters, history, networks, optimiser, schedules, RNGs, replay buffer."""
+        if env_signature(self.env) != ckpt["env_signature"]:
+            raise ValueError(f"checkpoint {path} was trained on an env with layout {ckpt['env_signature']}, "
+                             f"but this env has {env_signature(self.env)}.")
+        self.frames, self.iteration, self.history = ckpt["frames"], ckpt["iteration"], list(ckpt["history"])
+        parts = self.parts
+        load_losses(parts, ckpt, path)
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        if parts.exploration_module is not None and ckpt["exploration"]:
+            parts.exploration_module.load_state_dict(ckpt["exploration"])
+        if ckpt.get("target_counter") is not None and hasattr(parts.target_updater, "counter"):
+            parts.target_updater.counter = ckpt["target_counter"]
+        torch.set_rng_state(ckpt["torch_rng"])
+        set_rng_state = getattr(self.env, "set_rng_state", None)
+        if ckpt.get("env_rng") is not None and callable(set_rng_state):
+            set_rng_state(ckpt["env_rng"])
+        if self.buffer is not None and "buffer" in ckpt:
+            self.buffer.load_state_dict(ckpt["buffer"])

@@ -1,71 +1,63 @@
-"""Vectorised episode evaluation over any batched or unbatched multi-agent TorchRL env.
+"""``marl_trl.evaluate``: the greedy episode return of a policy or a checkpoint, with the normalized score where the
+env has baselines.
 
-The episode return of a group is the sum over the episode of its agents' mean reward. For the cooperative envs, whose
-agents all carry the team reward (navigation), that is the team return; for simple_spread it is the per-agent return.
+The statistics themselves (running returns, rollouts until ``N`` episodes ended, summaries) live in
+:mod:`marl_trl.episodes`; checkpoints are rebuilt through :func:`marl_trl.algorithms.registry.policy_from_checkpoint`.
 """
 
 from __future__ import annotations
 
-import torch
+import os
+
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from . import baselines
+from .algorithms.registry import policy_from_checkpoint
+from .checkpoint import load_checkpoint
+from .environments import make_env
+from .episodes import episode_returns, reward_groups, summarize
+
+__all__ = ["episode_returns", "evaluate", "evaluate_policy", "reward_groups", "summarize"]
 
 
-def reward_groups(env: EnvBase) -> dict[str, tuple]:
-    """``{group: reward_key}`` for every nested ``(group, "reward")`` key of ``env`` (root rewards map to ``""``)."""
-    return {(k[0] if isinstance(k, tuple) else ""): k for k in env.reward_keys}
+def evaluate_policy(policy: TensorDictModuleBase, env: EnvBase, episodes: int, seed: int) -> dict:
+    """:func:`summarize` of ``episodes`` greedy episodes of ``policy`` on ``env`` (seeded with ``seed``)."""
+    return summarize(episode_returns(env, policy, episodes, seed=seed))
 
 
-@torch.no_grad()
-def episode_returns(env: EnvBase, policy: TensorDictModuleBase | None, episodes: int, seed: int | None = None,
-                    max_steps: int = 100_000) -> dict[str, torch.Tensor]:
-    """Run ``policy`` (random actions when ``None``) until ``episodes`` episodes have ended; return their returns.
+def evaluate(policy_or_checkpoint: TensorDictModuleBase | str | os.PathLike, env: str | EnvBase | None = None,
+             episodes: int = 100, seed: int = 123, env_kwargs: dict | None = None) -> dict:
+    """Mean and std of the greedy policy's episode return over ``episodes`` episodes (run at once).
 
-    All batch rows run at once; each row contributes the episodes it finishes, first ones first, until ``episodes``
-    are collected. Exploration is off (``ExplorationType.DETERMINISTIC``), so greedy policies act greedily.
+    Args:
+        policy_or_checkpoint: a TorchRL policy module or the path of a marl-trl checkpoint (its algorithm, config
+            and env are rebuilt from it; ``env`` then defaults to the checkpoint's env).
+        env: a registered env name or a TorchRL ``EnvBase``; default: the checkpoint's env, else ``"navigation"``.
+        episodes: number of episodes.
+        seed: seed of the evaluation env.
+        env_kwargs: arguments of a registered env.
 
     Returns:
-        ``{group: float tensor [episodes]}`` of per-episode returns (group-mean reward summed over the episode).
+        ``{"mean", "std", "episodes", "normalized_score", "mean/<group>", "std/<group>"}``.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}.")
-    if seed is not None:
-        env.set_seed(seed)
-    groups = reward_groups(env)
-    rows = max(1, env.batch_size.numel())
-    running = {g: torch.zeros(rows) for g in groups}
-    finished: dict[str, list[torch.Tensor]] = {g: [] for g in groups}
-    count = 0
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.reset()
-        for _ in range(max_steps):
-            td = policy(td) if policy is not None else env.rand_action(td)
-            td, td_next = env.step_and_maybe_reset(td)
-            nxt = td.get("next")
-            done = nxt.get("done").reshape(rows).cpu()
-            for g, key in groups.items():
-                r = nxt.get(key).reshape(rows, -1).float().mean(-1).cpu()
-                running[g] += r
-                if done.any():
-                    finished[g].append(running[g][done].clone())
-                    running[g][done] = 0.0
-            count += int(done.sum())
-            if count >= episodes:
-                break
-            td = td_next
-        else:
-            raise RuntimeError(f"only {count} of {episodes} episodes ended within {max_steps} steps.")
-    return {g: torch.cat(v)[:episodes] for g, v in finished.items()}
-
-
-def summarize(returns: dict[str, torch.Tensor]) -> dict:
-    """``mean``/``std`` of the first group's returns plus per-group figures (``mean/<group>``)."""
-    first = next(iter(returns))
-    out = {"mean": float(returns[first].mean()), "std": float(returns[first].std(unbiased=False)),
-           "episodes": int(returns[first].numel())}
-    for g, r in returns.items():
-        out[f"mean/{g}"] = float(r.mean())
-        out[f"std/{g}"] = float(r.std(unbiased=False))
+    env_kwargs = dict(env_kwargs or {})
+    if isinstance(policy_or_checkpoint, (str, os.PathLike)):
+        ckpt = load_checkpoint(policy_or_checkpoint)
+        if ckpt["env_name"] is not None and (env is None or env == ckpt["env_name"]):
+            env, env_kwargs = ckpt["env_name"], {**ckpt["env_kwargs"], **env_kwargs}
+        env = "navigation" if env is None else env
+        policy, _ = policy_from_checkpoint(ckpt, env if isinstance(env, EnvBase) else
+                                           make_env(env, num_envs=1, **env_kwargs), path=policy_or_checkpoint)
+    else:
+        policy = policy_or_checkpoint
+    if env is None:
+        env = "navigation"
+    if isinstance(env, str):
+        env_name = env
+        env = make_env(env, num_envs=episodes, seed=seed, **env_kwargs)
+    else:
+        env_name = getattr(getattr(env, "core", None), "name", None)
+    out = evaluate_policy(policy, env, episodes, seed)
+    out["normalized_score"] = baselines.normalized_score(env_name, out["mean"], **env_kwargs)
     return out
-

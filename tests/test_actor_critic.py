@@ -10,7 +10,6 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 import envs
 import marl_trl
-from marl_trl import training
 from marl_trl.algorithms import (
     ALGORITHMS,
     DDPGConfig,
@@ -193,8 +192,8 @@ def test_bad_per_group_plans_name_the_group_and_what_fits(plan, match):
 
 def test_continuous_only_choice_on_discrete_actions_names_group_space_and_fits():
     env = envs.make_env("simple_tag", num_envs=2, seed=0)
-    with pytest.raises(ValueError, match=r"group 'adversaries' has discrete actions \(Categorical, 5 choices.*"
-                                         r"discrete_actions='gumbel'.*\['ippo', 'iql', 'mappo', 'qmix', 'vdn'\]"):
+    with pytest.raises(ValueError, match=r"discrete_actions='none'.*discrete_actions='gumbel'.*group 'adversaries' "
+                                         r"has discrete actions \(Categorical, 5 choices.*\['ippo', 'mappo'\]"):
         build("maddpg", env, discrete_actions="none", **SMALL)
     build("maddpg", envs.make_env("simple_tag", num_envs=2, continuous_actions=True), discrete_actions="none",
           **SMALL)
@@ -247,7 +246,8 @@ def test_resume_continues_an_actor_critic_run_with_its_group_plan(tmp_path):
         marl_trl.train({"adversaries": "mappo"}, env="simple_tag", total_frames=600, resume=resumed.checkpoint,
                        progress=False)
     # the random prey draw from torch's global RNG: seed it the same way before each evaluation
-    rebuilt, _ = training.policy_from_checkpoint(load_checkpoint(resumed.checkpoint), envs.make_env("simple_tag"))
+    rebuilt, _ = marl_trl.algorithms.policy_from_checkpoint(load_checkpoint(resumed.checkpoint),
+                                                            envs.make_env("simple_tag"))
     scores = []
     for policy in (resumed.policy, rebuilt):
         torch.manual_seed(11)
@@ -281,43 +281,40 @@ def test_wrapped_pettingzoo_simple_tag_trains_both_groups():
 
 
 # ------------------------------------------------------------------------------------------------------- NaN guards
-def _poison_after(monkeypatch, iteration: int, params: str = "actor_network_params") -> dict:
-    """Patch the trainer so that the group's ``params`` (of its loss) turn NaN in the callback of ``iteration``."""
-    built = {}
+def _poison_after(iteration: int, params: str = "actor_network_params") -> dict:
+    """Training hooks that turn the group's ``params`` (of its loss) NaN in the callback of ``iteration``."""
 
-    def build_and_keep(*args, **kwargs):
-        built["parts"] = parts = marl_trl.algorithms.build(*args, **kwargs)
-        return parts
-
-    monkeypatch.setattr(training, "build", build_and_keep)
-
-    def poison(record):
+    def poison(record, run):
         if record["iteration"] == iteration:
             with torch.no_grad():
-                for p in getattr(built["parts"].loss["agents"], params).values(True, True):
+                for p in getattr(run.parts.loss["agents"], params).values(True, True):
                     p.fill_(math.nan)
 
     return {"callback": poison}
 
 
 @pytest.mark.parametrize("name,critic", [("mappo", "critic_network_params"), ("maddpg", "value_network_params")])
-def test_nan_in_an_actor_critic_loss_term_stops_training(monkeypatch, name, critic):
-    hooks = _poison_after(monkeypatch, iteration=1, params=critic)
+def test_nan_in_an_actor_critic_loss_term_stops_training(name, critic):
+    hooks = _poison_after(iteration=1, params=critic)
     with pytest.raises(FloatingPointError, match=rf"{name}/agents: loss term 'loss_\w+' is nan at iteration 2"):
         marl_trl.train(name, env="navigation", **{**run_overrides(name), "total_frames": 300}, **hooks)
 
 
-def test_nan_policy_outputs_stop_training_naming_the_iteration(monkeypatch):
-    hooks = _poison_after(monkeypatch, iteration=1)
+def test_nan_policy_outputs_stop_training_naming_the_iteration():
+    hooks = _poison_after(iteration=1)
     with pytest.raises(FloatingPointError, match=r"mappo: the policy's outputs are not finite at iteration 2"):
         marl_trl.train("mappo", env="navigation", **{**run_overrides("mappo"), "total_frames": 300}, **hooks)
 
 
-def test_nan_networks_never_overwrite_the_last_good_checkpoint(monkeypatch, tmp_path):
-    hooks = _poison_after(monkeypatch, iteration=2)
+def test_nan_networks_never_overwrite_the_last_good_checkpoint(tmp_path):
+    def poison_adam(record, run):  # after the checkpoint of iteration 1: the next (finite-loss) step writes NaN
+        if record["iteration"] == 1:
+            for state in run.optimizer.state.values():
+                state["exp_avg"].fill_(math.nan)
+
     with pytest.raises(FloatingPointError, match=r"maddpg: parameters .* NaN/inf at iteration 2"):
-        marl_trl.train("maddpg", env="navigation", log_dir=tmp_path, checkpoint_every=100,
-                       **{**run_overrides("maddpg"), "total_frames": 300}, **hooks)
+        marl_trl.train("maddpg", env="navigation", log_dir=tmp_path, checkpoint_every=100, callback=poison_adam,
+                       **{**run_overrides("maddpg"), "total_frames": 300, "updates_per_batch": 1})
     saved = load_checkpoint(tmp_path / "checkpoint.pt")
     assert saved["frames"] == 100
     assert all(torch.isfinite(v).all() for v in saved["losses"]["agents"].values() if v.is_floating_point())

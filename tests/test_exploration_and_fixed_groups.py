@@ -13,9 +13,10 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 import envs
 import marl_trl
 from marl_trl.algorithms import build
-from marl_trl.algorithms.common import POLICY_PLACEHOLDER, is_fixed, make_fixed_policy
+from marl_trl.algorithms.groups import is_fixed
 from marl_trl.algorithms.maddpg import JointDDPGLoss
-from marl_trl.checkpoint import load_checkpoint
+from marl_trl.algorithms.registry import group_policy_from_checkpoint
+from marl_trl.checkpoint import POLICY_PLACEHOLDER, load_checkpoint
 from marl_trl.transforms import NStepReturns
 
 SMALL = dict(hidden_sizes=(16,))
@@ -102,7 +103,7 @@ def test_a_group_held_to_a_checkpoint_plays_that_checkpoints_policy(tmp_path):
     trained = marl_trl.train("mappo", env="simple_tag", log_dir=tmp_path / "sp", **PPO_RUN)
     path = str(tmp_path / "sp" / "checkpoint.pt")
     env = envs.make_env("simple_tag", num_envs=16, seed=3)
-    prey = make_fixed_policy(env, "agents", path)
+    prey = group_policy_from_checkpoint(path, env, "agents")
     assert prey.out_keys[-1] == ("agents", "action") or ("agents", "action") in prey.out_keys
     assert all(not p.requires_grad for p in prey.parameters())
     td = env.reset()

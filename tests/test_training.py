@@ -106,11 +106,19 @@ def test_resume_rejects_other_algorithm_and_corrupt_files(tmp_path):
 
 @pytest.mark.parametrize("overrides,match", [
     ({"lr": 0.0}, "lr"), ({"lr": -1e-3}, "lr"), ({"batch_size": 2000, "buffer_size": 1000}, "batch_size"),
-    ({"total_frames": 50}, "total_frames"), ({"gamma": 1.5}, "gamma"),
+    ({"total_frames": 0}, "total_frames"), ({"gamma": 1.5}, "gamma"),
 ])
 def test_nonsense_hyperparameters_fail_before_training(overrides, match):
     with pytest.raises(ValueError, match=match):
         marl_trl.train("qmix", env="navigation", **{**TINY, **overrides})
+
+
+def test_total_frames_round_up_to_whole_batches_and_say_so(caplog):
+    with caplog.at_level("INFO", logger="marl_trl.training"):
+        result = marl_trl.train("iql", env="navigation", **{**TINY, "total_frames": 150})
+    assert [h["frames"] for h in result.history] == [100, 200]
+    assert [r.getMessage() for r in caplog.records] == [
+        "total_frames 150 rounded up to 200: whole batches of frames_per_batch=100"]
 
 
 def test_unknown_override_and_incompatible_env():
@@ -185,20 +193,16 @@ def test_tensorboard_logger_writes_event_files(tmp_path):
     assert list((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
 
 
-def test_nan_loss_stops_training_naming_term_and_iteration_and_keeps_last_checkpoint(tmp_path, monkeypatch):
-    from marl_trl import training
-
-    real_step = training._gradient_step
-
-    def poison_from_iteration_2(parts, optimizer, cfg, sample, totals, iteration):
-        if iteration >= 2:
+def test_nan_loss_stops_training_naming_term_and_iteration_and_keeps_last_checkpoint(tmp_path):
+    def poison_after_iteration_1(record, run):  # the public hook: NaN mixer weights (only the loss reads them)
+        if record["iteration"] == 1:
             with torch.no_grad():
-                next(iter(parts.parameters())).fill_(float("nan"))
-        return real_step(parts, optimizer, cfg, sample, totals, iteration)
+                for p in run.parts.loss.mixer_network_params.values(True, True):
+                    p.fill_(float("nan"))
 
-    monkeypatch.setattr(training, "_gradient_step", poison_from_iteration_2)
     with pytest.raises(FloatingPointError, match=r"loss term 'loss'.*iteration 2"):
-        marl_trl.train("qmix", env="navigation", log_dir=tmp_path, checkpoint_every=100, **TINY)
+        marl_trl.train("qmix", env="navigation", log_dir=tmp_path, checkpoint_every=100,
+                       callback=poison_after_iteration_1, **TINY)
     ckpt = load_checkpoint(tmp_path / "checkpoint.pt")
     assert ckpt["frames"] == 100, "the checkpoint of the last good iteration is kept"
     assert all(torch.isfinite(p).all() for p in ckpt["losses"][""].values() if p.is_floating_point())

@@ -1,37 +1,37 @@
-"""Algorithms built from TorchRL parts: the contract, the registry, the value-based and actor-critic families.
+"""Algorithms built from TorchRL parts; this package only re-exports (the public API is unchanged).
+
+- :mod:`.parts` — the contract every builder returns (``AlgorithmParts``, ``AlgorithmSpec``) and shared pieces.
+- :mod:`.groups` — per-group plans and fixed policies.
+- :mod:`.registry` — the explicit ``ALGORITHMS`` dict, compatibility checks, ``build``.
+- :mod:`.value` (IQL, VDN, QMIX), :mod:`.mappo` (MAPPO, IPPO), :mod:`.maddpg` (MADDPG, IDDPG): one family each,
+  its config beside its builders.
 
 >>> from marl_trl.algorithms import list_algorithms
 >>> list_algorithms()
 ['iddpg', 'ippo', 'iql', 'maddpg', 'mappo', 'qmix', 'vdn']
 """
 
-from . import maddpg, mappo, value  # noqa: F401  (register maddpg, iddpg; mappo, ippo; iql, vdn, qmix)
-from .common import (
+from ..models import AgentIdEncoder, AgentNet, CentralNet, GumbelSoftmaxAction
+from .groups import FIXED_POLICIES, is_fixed, make_fixed_policy
+from .maddpg import DDPGConfig, build_iddpg, build_maddpg
+from .mappo import PPOConfig, build_ippo, build_mappo
+from .parts import AlgorithmParts, AlgorithmSpec, action_space_of, make_optimizer, sum_losses
+from .registry import (
     ALGORITHMS,
-    FIXED_POLICIES,
-    AgentIdEncoder,
-    AgentNet,
-    AlgorithmParts,
-    AlgorithmSpec,
-    CentralNet,
-    ValueConfig,
-    action_space_of,
     build,
     check_compatible,
     default_config,
     get_spec,
     list_algorithms,
-    make_optimizer,
+    policy_from_checkpoint,
     register_algorithm,
     resolve_algorithm,
-    sum_losses,
 )
-from .maddpg import DDPGConfig, GumbelSoftmaxAction, build_iddpg, build_maddpg
-from .mappo import PPOConfig, build_ippo, build_mappo
-from .value import build_iql, build_qmix, build_vdn, make_q_policy, make_target_updater
+from .value import ValueConfig, build_iql, build_qmix, build_vdn, make_q_policy, make_target_updater
 
 __all__ = ["ALGORITHMS", "FIXED_POLICIES", "AgentIdEncoder", "AgentNet", "AlgorithmParts", "AlgorithmSpec",
            "CentralNet", "DDPGConfig", "GumbelSoftmaxAction", "PPOConfig", "ValueConfig", "action_space_of", "build",
            "build_iddpg", "build_ippo", "build_iql", "build_maddpg", "build_mappo", "build_qmix", "build_vdn",
-           "check_compatible", "default_config", "get_spec", "list_algorithms", "make_optimizer", "make_q_policy",
-           "make_target_updater", "register_algorithm", "resolve_algorithm", "sum_losses"]
+           "check_compatible", "default_config", "get_spec", "is_fixed", "list_algorithms", "make_fixed_policy",
+           "make_optimizer", "make_q_policy", "make_target_updater", "policy_from_checkpoint", "register_algorithm",
+           "resolve_algorithm", "sum_losses"]

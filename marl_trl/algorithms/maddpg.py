@@ -60,40 +60,24 @@ import math
 from dataclasses import dataclass, field
 
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.envs.transforms import ExcludeTransform, InitTracker
-from torchrl.envs.utils import ExplorationType, exploration_type, set_exploration_type
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
-from .common import (
-    _ACTIVATIONS,
-    ALGORITHMS,
-    AgentNet,
-    AlgorithmParts,
-    AlgorithmSpec,
-    CentralNet,
-    ConfigBase,
-    ScheduleGroup,
-    UpdaterGroup,
-    action_space_of,
-    bad_field,
-    check_actor_critic_fields,
-    group_plan,
-    is_fixed,
-    make_fixed_policy,
-    register_algorithm,
-)
+from ..config import LOSS_FUNCTIONS, ConfigBase
+from ..models import AgentNet, CentralNet, GumbelSoftmaxAction, OneHotActions
+from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
+from .parts import AlgorithmParts, AlgorithmSpec, ScheduleGroup, UpdaterGroup, action_space_of
 
-__all__ = ["DDPGConfig", "GroupOUNoise", "GumbelSoftmaxAction", "JointDDPGLoss", "OneHotActions", "build_iddpg",
-           "build_maddpg", "make_ddpg_actor"]
+__all__ = ["SPECS", "DDPGConfig", "GroupOUNoise", "JointDDPGLoss", "build_iddpg", "build_maddpg", "make_ddpg_actor"]
 
 _DISCRETE_MODES = ("gumbel", "none")
 _NOISES = ("gaussian", "ou")
+FAMILY = ("iddpg", "maddpg")  #: the algorithms a DDPGConfig trains (and a per-group plan may mix)
 
 
 @dataclass(frozen=True)
@@ -135,71 +119,23 @@ class DDPGConfig(ConfigBase):
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first field whose value makes no sense."""
-        check_actor_critic_fields(self, probabilities=("gamma", "sigma_init", "sigma_end"), positive_ints=(
-            "batch_size", "buffer_size", "frames_per_batch", "updates_per_batch", "sigma_anneal_frames"))
-        if self.batch_size > self.buffer_size:
-            raise ValueError(f"{type(self).__name__}.batch_size ({self.batch_size}) must not exceed "
-                             f"buffer_size ({self.buffer_size}).")
-        if isinstance(self.tau, bool) or not isinstance(self.tau, float) or not 0.0 < self.tau <= 1.0:
-            raise bad_field(self, "tau", "a float in (0, 1]")
-        if self.sigma_end > self.sigma_init:
-            raise bad_field(self, "sigma_end", f"<= sigma_init ({self.sigma_init}): the noise anneals downwards")
-        if self.critic_actions not in ("all", "group"):
-            raise bad_field(self, "critic_actions", "one of ['all', 'group']")
-        if self.noise not in _NOISES:
-            raise bad_field(self, "noise", f"one of {list(_NOISES)}")
-        th = self.ou_theta
-        if isinstance(th, bool) or not isinstance(th, (int, float)) or not 0 < th <= 1:
-            raise bad_field(self, "ou_theta", "a number in (0, 1]")
-        if self.discrete_actions not in _DISCRETE_MODES:
-            raise bad_field(self, "discrete_actions", f"one of {list(_DISCRETE_MODES)}")
-        t = self.gumbel_temperature
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t <= 0:
-            raise bad_field(self, "gumbel_temperature", "a finite number > 0")
-        if self.loss_function not in ("l1", "l2", "smooth_l1"):
-            raise bad_field(self, "loss_function", "one of ['l1', 'l2', 'smooth_l1']")
-
-    @property
-    def activation_class(self) -> type[nn.Module]:
-        return _ACTIVATIONS[self.activation]
+        self.check_optimisation()
+        self.check_ints("batch_size", "buffer_size", "frames_per_batch", "updates_per_batch", "sigma_anneal_frames")
+        self.check_probabilities("gamma", "sigma_init", "sigma_end")
+        self.check_networks()
+        self.check_not_above("batch_size", "buffer_size", "a sample cannot exceed the buffer")
+        self.check_number("tau", 0.0, 1.0, low_open=True)
+        self.check_not_above("sigma_end", "sigma_init", "the noise anneals downwards")
+        self.check_choice("critic_actions", ("all", "group"))
+        self.check_choice("noise", _NOISES)
+        self.check_number("ou_theta", 0.0, 1.0, low_open=True)
+        self.check_choice("discrete_actions", _DISCRETE_MODES)
+        self.check_number("gumbel_temperature", 0.0, low_open=True)
+        self.check_choice("loss_function", LOSS_FUNCTIONS)
+        check_group_algorithms(self, FAMILY)
 
 
 # -------------------------------------------------------------------------------------------------------- modules
-class GumbelSoftmaxAction(nn.Module):
-    """Logits ``[*B, n, A]`` -> ``(one-hot [*B, n, A], index [*B, n])``: a straight-through Gumbel-softmax sample.
-
-    Under ``ExplorationType.RANDOM`` (collection, and the DDPG loss, whose ``deterministic_sampling_mode`` the
-    builder sets to ``RANDOM``) and when no exploration type is set, it draws
-    ``F.gumbel_softmax(logits, tau, hard=True)``: the forward value is the one-hot of a sample of
-    ``Categorical(logits)``, the gradient that of the relaxed sample. Under ``DETERMINISTIC``/``MODE``/``MEAN`` it
-    returns the one-hot of the argmax.
-
-    >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
-    >>> logits = torch.tensor([[0.0, 3.0, 0.0]], requires_grad=True)
-    >>> with set_exploration_type(ExplorationType.DETERMINISTIC):
-    ...     onehot, index = GumbelSoftmaxAction()(logits)
-    >>> onehot.tolist(), index.tolist()
-    ([[0.0, 1.0, 0.0]], [1])
-    >>> onehot, index = GumbelSoftmaxAction()(logits)
-    >>> onehot.sum().item(), onehot.requires_grad
-    (1.0, True)
-    """
-
-    def __init__(self, temperature: float = 1.0) -> None:
-        super().__init__()
-        self.temperature = float(temperature)
-
-    def forward(self, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        if exploration_type() in (ExplorationType.RANDOM, None):
-            onehot = F.gumbel_softmax(logits, tau=self.temperature, hard=True)
-        else:
-            onehot = F.one_hot(logits.argmax(-1), logits.shape[-1]).to(logits.dtype)
-        return onehot, onehot.detach().argmax(-1)
-
-    def extra_repr(self) -> str:
-        return f"temperature={self.temperature}"
-
-
 def _critic_action_key(env: EnvBase, group: str) -> tuple[str, str]:
     discrete = action_space_of(env.full_action_spec_unbatched[group, "action"]) == "discrete"
     return (group, "action_onehot") if discrete else (group, "action")
@@ -219,12 +155,8 @@ def make_ddpg_actor(env: EnvBase, group: str, cfg: DDPGConfig) -> TensorDictSequ
     n_agents = spec.shape[0]
     space = action_space_of(spec)
     if space == "discrete" and cfg.discrete_actions == "none":
-        fits = sorted(n for n, s in ALGORITHMS.items()
-                      if "discrete" in s.action_spaces and s.config_cls is not DDPGConfig)
         raise ValueError(f"with discrete_actions='none', MADDPG/IDDPG handle continuous actions only, but group "
-                         f"{group!r} has discrete actions ({type(spec).__name__}, {spec.space.n} choices, per-env "
-                         f"shape {tuple(spec.shape)}); set discrete_actions='gumbel' (Gumbel-softmax relaxation) "
-                         f"or use one of {fits}.")
+                         f"{group!r} has discrete actions; set discrete_actions='gumbel' (Gumbel-softmax relaxation).")
     n_out = spec.space.n if space == "discrete" else spec.shape[-1]
     net = AgentNet(obs_dim, n_out, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
                    hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
@@ -237,24 +169,6 @@ def make_ddpg_actor(env: EnvBase, group: str, cfg: DDPGConfig) -> TensorDictSequ
     param = TensorDictModule(net, in_keys=[obs_key], out_keys=[(group, "action_param")])
     return TensorDictSequential(param, TanhModule(in_keys=[(group, "action_param")], out_keys=[(group, "action")],
                                                   spec=spec))
-
-
-class OneHotActions(nn.Module):
-    """Critic input adapter: the inputs at the positions given by ``n_classes`` are integer actions ``[*B, n]``,
-    turned into one-hots ``[*B, n, A]`` (other groups' discrete actions as stored); the rest pass through.
-
-    >>> net = OneHotActions(lambda *x: torch.cat([x[0], x[1].flatten(-2)], -1), n_classes=(None, 3))
-    >>> net(torch.zeros(2, 1), torch.tensor([[0, 2], [1, 1]])).tolist()
-    [[0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0]]
-    """
-
-    def __init__(self, net, n_classes: tuple[int | None, ...]) -> None:
-        super().__init__()
-        self.net, self.n_classes = net, tuple(n_classes)
-
-    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
-        dtype = next(x.dtype for x, k in zip(inputs, self.n_classes) if k is None)
-        return self.net(*(x if k is None else F.one_hot(x.long(), k).to(dtype) for x, k in zip(inputs, self.n_classes)))
 
 
 def _make_critic(env: EnvBase, group: str, cfg: DDPGConfig, centralised: bool,
@@ -440,9 +354,22 @@ def build_iddpg(env: EnvBase, cfg: DDPGConfig) -> AlgorithmParts:
 
 
 _SPACES = frozenset({"discrete", "continuous"})
-register_algorithm(AlgorithmSpec(
-    name="maddpg", config_cls=DDPGConfig, builder=build_maddpg, action_spaces=_SPACES, multi_group=True,
-    description="MADDPG (DDPGLoss, centralised Q on state + group actions; Gumbel-softmax for discrete)"))
-register_algorithm(AlgorithmSpec(
-    name="iddpg", config_cls=DDPGConfig, builder=build_iddpg, action_spaces=_SPACES, multi_group=True,
-    description="IDDPG (DDPGLoss, per-agent Q; Gumbel-softmax for discrete)"))
+
+
+def config_spaces(cfg: DDPGConfig) -> tuple[frozenset[str], str]:
+    """The action spaces a DDPG config handles, and why when it narrows them (``discrete_actions="none"``)."""
+    if cfg.discrete_actions == "gumbel":
+        return _SPACES, ""
+    return frozenset({"continuous"}), ("with discrete_actions='none'; set discrete_actions='gumbel' (Gumbel-softmax "
+                                       "relaxation) to train discrete groups")
+
+
+#: this family's registry entries (read by :mod:`marl_trl.algorithms.registry`).
+SPECS = (
+    AlgorithmSpec(name="maddpg", config_cls=DDPGConfig, builder=build_maddpg, action_spaces=_SPACES, multi_group=True,
+                  config_spaces=config_spaces,
+                  description="MADDPG (DDPGLoss, centralised Q on state + group actions; Gumbel-softmax for discrete)"),
+    AlgorithmSpec(name="iddpg", config_cls=DDPGConfig, builder=build_iddpg, action_spaces=_SPACES, multi_group=True,
+                  config_spaces=config_spaces,
+                  description="IDDPG (DDPGLoss, per-agent Q; Gumbel-softmax for discrete)"),
+)

@@ -59,7 +59,6 @@ References:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import torch
@@ -71,26 +70,15 @@ from torchrl.modules import PopArtValueNorm, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
-from .common import (
-    _ACTIVATIONS,
-    AgentNet,
-    AlgorithmParts,
-    AlgorithmSpec,
-    CentralNet,
-    ConfigBase,
-    action_space_of,
-    bad_field,
-    check_actor_critic_fields,
-    group_plan,
-    is_fixed,
-    make_fixed_policy,
-    register_algorithm,
-)
+from ..config import LOSS_FUNCTIONS, ConfigBase
+from ..models import AgentNet, AgentStateNet, CentralNet, Denormalized
+from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
+from .parts import AlgorithmParts, AlgorithmSpec, action_space_of
 
-__all__ = ["ComputeAdvantages", "PPOConfig", "build_ippo", "build_mappo", "make_ppo_actor"]
+__all__ = ["SPECS", "ComputeAdvantages", "PPOConfig", "build_ippo", "build_mappo", "make_ppo_actor"]
 
-_CRITIC_LOSSES = ("l1", "l2", "smooth_l1")
 _CRITIC_INPUTS = ("state", "observations", "agent_specific")
+FAMILY = ("ippo", "mappo")  #: the algorithms a PPOConfig trains (and a per-group plan may mix)
 
 
 @dataclass(frozen=True)
@@ -130,25 +118,17 @@ class PPOConfig(ConfigBase):
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first field whose value makes no sense."""
-        check_actor_critic_fields(self, positive_ints=("frames_per_batch", "num_epochs", "minibatch_size"),
-                                  probabilities=("gamma", "gae_lambda"))
-        for name in ("clip_epsilon", "entropy_coeff", "critic_coeff", "policy_head_gain"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise bad_field(self, name, "a finite number >= 0")
-        if not 0 < self.clip_epsilon < 1:
-            raise bad_field(self, "clip_epsilon", "in (0, 1)")
-        if self.critic_input not in _CRITIC_INPUTS:
-            raise bad_field(self, "critic_input", f"one of {list(_CRITIC_INPUTS)}")
-        if self.loss_critic_type not in _CRITIC_LOSSES:
-            raise bad_field(self, "loss_critic_type", f"one of {list(_CRITIC_LOSSES)}")
-        for name in ("value_norm", "clip_value"):
-            if not isinstance(getattr(self, name), bool):
-                raise bad_field(self, name, "a bool")
-
-    @property
-    def activation_class(self) -> type[nn.Module]:
-        return _ACTIVATIONS[self.activation]
+        self.check_optimisation()
+        self.check_ints("frames_per_batch", "num_epochs", "minibatch_size")
+        self.check_probabilities("gamma", "gae_lambda")
+        self.check_networks()
+        self.check_number("clip_epsilon", 0.0, 1.0, low_open=True, high_open=True)
+        for name in ("entropy_coeff", "critic_coeff", "policy_head_gain"):
+            self.check_number(name, 0.0)
+        self.check_choice("critic_input", _CRITIC_INPUTS)
+        self.check_choice("loss_critic_type", LOSS_FUNCTIONS)
+        self.check_bools("value_norm", "clip_value")
+        check_group_algorithms(self, FAMILY)
 
 
 # -------------------------------------------------------------------------------------------------------- modules
@@ -181,39 +161,6 @@ def make_ppo_actor(env: EnvBase, group: str, cfg: PPOConfig) -> ProbabilisticAct
     return ProbabilisticActor(logits, in_keys=[(group, "logits")], out_keys=[(group, "action")], spec=spec,
                               distribution_class=torch.distributions.Categorical, return_log_prob=True,
                               log_prob_key=(group, "action_log_prob"))
-
-
-class Denormalized(nn.Module):
-    """A critic whose network predicts values in normalised units: ``V = value_norm.denormalize(net(x))``.
-
-    MAPPO's value normalisation: the network's output stays on a unit scale whatever the return scale, so it needs
-    no thousands of steps to reach returns of -80; GAE sees real-scale values, and the loss (which normalises target
-    and prediction with the same running stats) regresses the raw output on the normalised target. The
-    ``ValueNorm`` is held by reference, not as a submodule: the loss owns, updates and checkpoints its statistics.
-    """
-
-    def __init__(self, net: nn.Module, value_norm) -> None:
-        super().__init__()
-        self.net = net
-        self.__dict__["value_norm"] = value_norm
-
-    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
-        return self.value_norm.denormalize(self.net(*inputs))
-
-
-class AgentStateNet(nn.Module):
-    """``(obs [*B, n, d], state [*B, s]) -> net([obs_i ‖ state]) [*B, n, out]``: the state broadcast to every agent.
-
-    >>> AgentStateNet(AgentNet(3 + 2, 1, n_agents=2, hidden_sizes=(4,)))(torch.zeros(5, 2, 3), torch.zeros(5, 2)).shape
-    torch.Size([5, 2, 1])
-    """
-
-    def __init__(self, net: nn.Module) -> None:
-        super().__init__()
-        self.net = net
-
-    def forward(self, obs: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        return self.net(obs, state.unsqueeze(-2).expand(*obs.shape[:-1], state.shape[-1]))
 
 
 def _make_critic(env: EnvBase, group: str, cfg: PPOConfig, centralised: bool, value_norm) -> TensorDictModule:
@@ -319,9 +266,11 @@ def build_ippo(env: EnvBase, cfg: PPOConfig) -> AlgorithmParts:
 
 
 _SPACES = frozenset({"discrete", "continuous"})
-register_algorithm(AlgorithmSpec(
-    name="mappo", config_cls=PPOConfig, builder=build_mappo, action_spaces=_SPACES, multi_group=True,
-    on_policy=True, description="MAPPO (MAPPOLoss, centralised critic on the agent-specific state, MultiAgentGAE)"))
-register_algorithm(AlgorithmSpec(
-    name="ippo", config_cls=PPOConfig, builder=build_ippo, action_spaces=_SPACES, multi_group=True,
-    on_policy=True, description="IPPO (IPPOLoss, per-agent critics, MultiAgentGAE)"))
+#: this family's registry entries (read by :mod:`marl_trl.algorithms.registry`).
+SPECS = (
+    AlgorithmSpec(name="mappo", config_cls=PPOConfig, builder=build_mappo, action_spaces=_SPACES, multi_group=True,
+                  on_policy=True,
+                  description="MAPPO (MAPPOLoss, centralised critic on the agent-specific state, MultiAgentGAE)"),
+    AlgorithmSpec(name="ippo", config_cls=PPOConfig, builder=build_ippo, action_spaces=_SPACES, multi_group=True,
+                  on_policy=True, description="IPPO (IPPOLoss, per-agent critics, MultiAgentGAE)"),
+)

@@ -40,6 +40,8 @@ References:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs import EnvBase
@@ -49,10 +51,56 @@ from torchrl.modules.models.multiagent import QMixer, VDNMixer
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
 from torchrl.objectives.multiagent import QMixerLoss
 
+from ..config import LOSS_FUNCTIONS, ConfigBase
+from ..models import AgentIdEncoder
 from ..transforms import NStepReturns, TeamReward
-from .common import AgentIdEncoder, AlgorithmParts, AlgorithmSpec, ValueConfig, register_algorithm
+from .parts import AlgorithmParts, AlgorithmSpec
 
-__all__ = ["build_iql", "build_qmix", "build_vdn", "make_q_policy", "make_target_updater"]
+__all__ = ["SPECS", "ValueConfig", "build_iql", "build_qmix", "build_vdn", "make_q_policy", "make_target_updater"]
+
+
+@dataclass(frozen=True)
+class ValueConfig(ConfigBase):
+    """Hyper-parameters of the value-based algorithms (IQL, VDN, QMIX); validated on construction.
+
+    Frames are env transitions: one step of a batch of ``B`` envs is ``B`` frames.
+    """
+
+    lr: float = 5e-4  # optimiser learning rate (pymarl's QMIX default)
+    gamma: float = 0.99  # discount of the TD(0) target
+    batch_size: int = 128  # transitions per gradient update, sampled from the replay buffer
+    buffer_size: int = 100_000  # replay buffer capacity in transitions (oldest dropped first)
+    frames_per_batch: int = 1_000  # env frames collected between rounds of updates
+    updates_per_batch: int = 50  # gradient updates after each collected batch
+    eps_init: float = 1.0  # epsilon-greedy: initial probability of a uniformly random action (per agent)
+    eps_end: float = 0.05  # epsilon after annealing
+    eps_anneal_frames: int = 50_000  # frames over which epsilon goes linearly from eps_init to eps_end
+    # float in (0, 1): Polyak SoftUpdate with tau=target_update after every update;
+    # int >= 1: HardUpdate, target networks copied every `target_update` updates.
+    target_update: float | int = 0.005
+    hidden_sizes: tuple[int, ...] = (64, 64)  # per-agent Q-network hidden layers; () is a linear Q-network
+    activation: str = "relu"  # hidden activation: "relu", "tanh" or "elu"
+    share_params: bool = True  # one Q-network for all agents of a group (else one per agent)
+    agent_id: bool = True  # append a one-hot agent id to the observations (lets a shared network specialise)
+    max_grad_norm: float | None = 10.0  # clip the global gradient norm to this; None disables clipping
+    optimizer: str = "adam"  # "adam" or "rmsprop" (RMSprop with alpha=0.99, eps=1e-5, as in pymarl)
+    mixing_embed_dim: int = 32  # QMIX only: width of the hypernetwork-generated mixing layer
+    loss_function: str = "l2"  # TD-error loss: "l2", "l1" or "smooth_l1"
+    n_steps: int = 1  # TD target over n steps (TorchRL's MultiStep on collected batches); 1 is TD(0)
+
+    def validate(self) -> None:
+        """Raise a ``ValueError`` naming the first field whose value makes no sense."""
+        self.check_optimisation()
+        self.check_probabilities("gamma", "eps_init", "eps_end")
+        self.check_ints("batch_size", "buffer_size", "frames_per_batch", "updates_per_batch", "eps_anneal_frames",
+                        "mixing_embed_dim", "n_steps")
+        self.check_not_above("batch_size", "buffer_size", "a sample cannot exceed the buffer")
+        self.check_not_above("eps_end", "eps_init", "epsilon anneals downwards")
+        tu = self.target_update
+        if isinstance(tu, bool) or not (isinstance(tu, int) and tu >= 1 or isinstance(tu, float) and 0.0 < tu < 1.0):
+            raise self.bad("target_update", "a float in (0, 1) (soft update tau) or an int >= 1 (hard update period)")
+        self.check_networks(empty_ok=True)
+        self.check_choice("loss_function", LOSS_FUNCTIONS)
 
 
 def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig) -> tuple[TensorDictSequential, EGreedyModule]:
@@ -178,12 +226,13 @@ def build_qmix(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
     return _build_mixed(env, cfg, mixer, [(g, "chosen_action_value"), "state"])
 
 
-register_algorithm(AlgorithmSpec(
-    name="iql", config_cls=ValueConfig, builder=build_iql, action_spaces=frozenset({"discrete"}),
-    description="independent Q-learning (DQNLoss per agent)"))
-register_algorithm(AlgorithmSpec(
-    name="vdn", config_cls=ValueConfig, builder=build_vdn, action_spaces=frozenset({"discrete"}),
-    needs_root_done=True, description="value decomposition networks (QMixerLoss + VDNMixer)"))
-register_algorithm(AlgorithmSpec(
-    name="qmix", config_cls=ValueConfig, builder=build_qmix, action_spaces=frozenset({"discrete"}),
-    needs_state=True, needs_root_done=True, description="QMIX (QMixerLoss + state-conditioned QMixer)"))
+#: this family's registry entries (read by :mod:`marl_trl.algorithms.registry`).
+SPECS = (
+    AlgorithmSpec(name="iql", config_cls=ValueConfig, builder=build_iql, action_spaces=frozenset({"discrete"}),
+                  description="independent Q-learning (DQNLoss per agent)"),
+    AlgorithmSpec(name="vdn", config_cls=ValueConfig, builder=build_vdn, action_spaces=frozenset({"discrete"}),
+                  needs_root_done=True, description="value decomposition networks (QMixerLoss + VDNMixer)"),
+    AlgorithmSpec(name="qmix", config_cls=ValueConfig, builder=build_qmix, action_spaces=frozenset({"discrete"}),
+                  needs_state=True, needs_root_done=True,
+                  description="QMIX (QMixerLoss + state-conditioned QMixer)"),
+)

@@ -1,0 +1,192 @@
+"""The algorithm contract: what a builder returns (:class:`AlgorithmParts`), what the registry knows of an algorithm
+(:class:`AlgorithmSpec`), and the small pieces every family shares (summing loss terms, the optimiser, stepping
+several groups' schedules and target updaters as one, naming an action space).
+
+The registry itself (names, compatibility checks, ``build``) is :mod:`marl_trl.algorithms.registry`; per-group plans
+and fixed policies are :mod:`marl_trl.algorithms.groups`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+from torchrl.data import Binary, Bounded, Categorical, MultiCategorical, MultiOneHot, OneHot, TensorSpec, Unbounded
+from torchrl.envs import EnvBase
+from torchrl.objectives import LossModule
+
+from ..config import OPTIMIZERS
+
+__all__ = ["AlgorithmParts", "AlgorithmSpec", "ScheduleGroup", "UpdaterGroup", "action_space_of", "identity",
+           "make_optimizer", "sum_losses"]
+
+
+def identity(tensordict: TensorDictBase) -> TensorDictBase:
+    """The ``process_batch`` of algorithms that store collected data as it comes."""
+    return tensordict
+
+
+@dataclass
+
+
+@dataclass
+class AlgorithmParts:
+    """What a builder returns; the trainer needs nothing else from the algorithm.
+
+    Attributes:
+        loss: the TorchRL ``LossModule`` (or ``{group: LossModule}`` for algorithms with one loss per group); its
+            output entries whose names start with ``"loss"`` are summed into the objective (see :func:`sum_losses`).
+        policy: greedy policy, usable as ``env.rollout(n, policy)``; writes ``(g, "action")`` for every group.
+        exploration_policy: the policy for collection (``policy`` followed by exploration).
+        target_updater: ``SoftUpdate``/``HardUpdate`` over ``loss`` (call ``.step()`` after every optimiser step),
+            or ``None`` for algorithms without target networks.
+        exploration_module: the module whose schedule the trainer advances with ``.step(frames)`` (an
+            ``EGreedyModule`` for value-based algorithms), or ``None``.
+        on_policy: whether the loss must only see data from the current policy (no replay buffer).
+        process_batch: ``tensordict -> tensordict`` applied to collected data before it is stored (e.g. adds the
+            root team reward ``QMixerLoss`` reads and drops the policy's intermediate keys).
+        loss_keys: the loss entries :func:`sum_losses` adds up (all ``"loss*"`` entries when empty).
+        env_transform: a transform the collection env must carry for ``exploration_policy`` (``InitTracker`` for
+            Ornstein-Uhlenbeck noise, which restarts where ``"is_init"`` is set), or ``None``. The trainer appends
+            it; a hand-written loop wraps its env in ``TransformedEnv(env, parts.env_transform)``.
+        config: the validated config the parts were built from.
+        name: the registry name of the algorithm.
+    """
+
+    loss: LossModule | dict[str, LossModule]
+    policy: TensorDictModuleBase
+    exploration_policy: TensorDictModuleBase
+    target_updater: Any | None = None
+    exploration_module: nn.Module | None = None
+    on_policy: bool = False
+    process_batch: Callable[[TensorDictBase], TensorDictBase] = identity
+    loss_keys: tuple[str, ...] = ("loss",)
+    env_transform: Any | None = None
+    config: Any = None
+    name: str = ""
+
+    def losses(self) -> dict[str, LossModule]:
+        """``{group or "": loss}``: the loss modules whatever the shape of :attr:`loss`."""
+        return dict(self.loss) if isinstance(self.loss, dict) else {"": self.loss}
+
+    def parameters(self) -> Iterator[nn.Parameter]:
+        """Every trainable parameter of the loss module(s), each once (what the optimiser steps)."""
+        seen: set[int] = set()
+        for loss in self.losses().values():
+            for p in loss.parameters():
+                if p.requires_grad and id(p) not in seen:
+                    seen.add(id(p))
+                    yield p
+
+
+def sum_losses(loss_td: TensorDictBase, keys: tuple[str, ...] = ()) -> torch.Tensor:
+    """Sum the scalar loss entries of a loss output: ``keys`` when given, else every entry named ``"loss*"``.
+
+    TorchRL's ``DQNLoss``/``QMixerLoss`` return a single ``"loss"``; actor-critic losses return ``loss_objective``,
+    ``loss_critic``, ``loss_entropy``; both sum the same way.
+
+    >>> from tensordict import TensorDict
+    >>> sum_losses(TensorDict(loss_a=torch.tensor(1.0), loss_b=torch.tensor(2.0), entropy=torch.tensor(5.0)))
+    tensor(3.)
+    """
+    names = list(keys) if keys else [k for k in loss_td.keys() if isinstance(k, str) and k.startswith("loss")]
+    if not names:
+        raise KeyError(f"no loss entries ('loss*') in the loss output; its keys are {list(loss_td.keys())}.")
+    return sum(loss_td.get(k) for k in names)
+
+
+def make_optimizer(parts: AlgorithmParts, cfg: Any | None = None) -> torch.optim.Optimizer:
+    """The optimiser over every trainable parameter of ``parts.loss`` (``cfg`` defaults to ``parts.config``).
+
+    ``cfg.optimizer`` ``"adam"`` gives ``Adam(lr)``; ``"rmsprop"`` gives ``RMSprop(lr, alpha=0.99, eps=1e-5)``, the
+    settings of pymarl's QMIX.
+    """
+    cfg = parts.config if cfg is None else cfg
+    params = list(parts.parameters())
+    if not params:
+        raise ValueError(f"algorithm {parts.name!r} has no trainable parameters to optimise.")
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(params, lr=cfg.lr)
+    if cfg.optimizer == "rmsprop":
+        return torch.optim.RMSprop(params, lr=cfg.lr, alpha=0.99, eps=1e-5)
+    raise ValueError(f"unknown optimizer {cfg.optimizer!r}; valid ones are {list(OPTIMIZERS)}.")
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    """A registry entry.
+
+    Attributes:
+        name: registry name (lower case), e.g. ``"qmix"``.
+        config_cls: the config dataclass; ``config_cls()`` gives the defaults.
+        builder: ``builder(env, cfg) -> AlgorithmParts``.
+        action_spaces: the action spaces it handles, e.g. ``{"discrete"}`` (names from :func:`action_space_of`).
+        multi_group: whether it can train an env with several agent groups.
+        on_policy: whether it learns only from data of the current policy.
+        needs_state: whether it reads the env's global ``"state"`` at the root (e.g. QMIX's mixer).
+        needs_root_done: whether its loss reads root ``"done"``/``"terminated"`` (team-value losses).
+        description: one line for ``--help`` listings.
+        config_spaces: ``config -> (action spaces, why)`` where a config field narrows ``action_spaces``.
+    """
+
+    name: str
+    config_cls: type
+    builder: Callable[[EnvBase, Any], AlgorithmParts]
+    action_spaces: frozenset[str] = field(default_factory=lambda: frozenset({"discrete"}))
+    multi_group: bool = False
+    on_policy: bool = False
+    needs_state: bool = False
+    needs_root_done: bool = False
+    description: str = ""
+    config_spaces: Callable[[Any], tuple[frozenset[str], str]] | None = None
+
+    def spaces_for(self, config: Any | None) -> tuple[frozenset[str], str]:
+        """``(action spaces, why)`` under ``config``: :attr:`action_spaces` unless :attr:`config_spaces` narrows
+        them for this config, with a few words on why and how to widen them."""
+        if config is None or self.config_spaces is None:
+            return self.action_spaces, ""
+        return self.config_spaces(config)
+
+
+def action_space_of(spec: TensorSpec) -> str:
+    """Name of the action space of ``spec``, the vocabulary of :attr:`AlgorithmSpec.action_spaces`.
+
+    ``"discrete"`` (``Categorical``: integer actions), ``"continuous"`` (floating ``Bounded``/``Unbounded``),
+    ``"one-hot"`` (``OneHot``), else the spec's class name (e.g. ``"MultiCategorical"``).
+
+    >>> action_space_of(Categorical(5, shape=(3,))), action_space_of(Bounded(-1.0, 1.0, shape=(3, 2)))
+    ('discrete', 'continuous')
+    """
+    if isinstance(spec, (MultiCategorical, MultiOneHot, Binary)):
+        return type(spec).__name__
+    if isinstance(spec, Categorical):
+        return "discrete"
+    if isinstance(spec, OneHot):
+        return "one-hot"
+    if isinstance(spec, (Bounded, Unbounded)) and spec.dtype.is_floating_point:
+        return "continuous"
+    return type(spec).__name__
+
+
+class ScheduleGroup(nn.ModuleList):
+    """Several exploration modules (one per group) stepped as one: the trainer's ``exploration_module``."""
+
+    def step(self, frames: int = 1) -> None:
+        for module in self:
+            module.step(frames)
+
+
+class UpdaterGroup:
+    """Several target-network updaters (one per group's loss) stepped as one: the trainer's ``target_updater``."""
+
+    def __init__(self, updaters) -> None:
+        self.updaters = list(updaters)
+
+    def step(self) -> None:
+        for updater in self.updaters:
+            updater.step()

@@ -1,0 +1,275 @@
+"""The algorithm registry: an explicit dict of every algorithm's :class:`~marl_trl.algorithms.parts.AlgorithmSpec`,
+built from the ``SPECS`` each family file declares, and what works on it: names, default configs, the compatibility
+check that refuses an env *before* anything is built, per-group plan resolution (checkpoint paths become policy
+modules here) and :func:`build`.
+
+>>> import envs
+>>> list_algorithms()
+['iddpg', 'ippo', 'iql', 'maddpg', 'mappo', 'qmix', 'vdn']
+>>> parts = build("qmix", envs.make_env("navigation", num_envs=2, seed=0), hidden_sizes=(16,))
+>>> type(parts.loss).__name__, type(parts.target_updater).__name__, parts.on_policy
+('QMixerLoss', 'SoftUpdate', False)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Mapping
+from typing import Any
+
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase
+
+from ..checkpoint import env_signature, load_checkpoint, load_losses
+from . import maddpg, mappo, value
+from .groups import FIXED_POLICIES, PlanEntry, checkpointable_plan, group_module, is_fixed
+from .parts import AlgorithmParts, AlgorithmSpec, action_space_of
+
+__all__ = ["ALGORITHMS", "build", "check_compatible", "default_config", "get_spec", "group_policy_from_checkpoint",
+           "list_algorithms", "merge_plan", "per_group_algorithms", "policy_from_checkpoint", "register_algorithm",
+           "resolve_algorithm"]
+
+#: name -> spec, in the order the families declare them; :func:`register_algorithm` adds more.
+ALGORITHMS: dict[str, AlgorithmSpec] = {s.name: s for s in (*value.SPECS, *mappo.SPECS, *maddpg.SPECS)}
+
+
+def register_algorithm(spec: AlgorithmSpec) -> AlgorithmSpec:
+    """Add ``spec`` to :data:`ALGORITHMS` (a name can be registered once)."""
+    if spec.name in ALGORITHMS and ALGORITHMS[spec.name] is not spec:
+        raise ValueError(f"algorithm {spec.name!r} is already registered.")
+    ALGORITHMS[spec.name] = spec
+    return spec
+
+
+def list_algorithms() -> list[str]:
+    """Names of the registered algorithms, sorted."""
+    return sorted(ALGORITHMS)
+
+
+def get_spec(name: str) -> AlgorithmSpec:
+    """The registry entry of ``name``; an unknown name raises a ``ValueError`` listing the valid ones."""
+    if not isinstance(name, str) or name.lower() not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {name!r}; registered algorithms are {list_algorithms()}.")
+    return ALGORITHMS[name.lower()]
+
+
+def _fields(config_cls: type) -> list[str]:
+    return [f.name for f in dataclasses.fields(config_cls)]
+
+
+def _check_overrides(name: str, config_cls: type, overrides: dict) -> None:
+    unknown = sorted(set(overrides) - set(_fields(config_cls)))
+    if unknown:
+        raise TypeError(f"unknown config field(s) {unknown} for algorithm {name!r}; valid fields of "
+                        f"{config_cls.__name__} are {_fields(config_cls)}.")
+
+
+def default_config(name: str, **overrides) -> Any:
+    """The default config of algorithm ``name`` with ``overrides`` applied (and validated).
+
+    >>> default_config("qmix", lr=1e-3).lr
+    0.001
+    """
+    spec = get_spec(name)
+    _check_overrides(spec.name, spec.config_cls, overrides)
+    return spec.config_cls(**overrides)
+
+
+def _fitting(space: str, multi_group: bool) -> list[str]:
+    return [n for n, s in sorted(ALGORITHMS.items()) if space in s.action_spaces and (s.multi_group or not multi_group)]
+
+
+def _fitting_any_space(multi_group: bool) -> list[str]:
+    return [n for n, s in sorted(ALGORITHMS.items()) if s.multi_group or not multi_group]
+
+
+def check_compatible(name: str, env: EnvBase, group_algorithms: Mapping[str, PlanEntry] | None = None,
+                     config: Any | None = None) -> None:
+    """Raise a ``ValueError`` when algorithm ``name`` cannot train ``env``; nothing is built.
+
+    Checks, in order: the name is registered; the number of groups (single-group algorithms refuse several groups);
+    the groups named in ``group_algorithms`` (a per-group mapping, see :func:`resolve_algorithm`) exist; every
+    group's action space against the algorithm that group runs; the per-group reward ``(g, "reward")``; the root
+    ``"state"`` (for mixers that read it) and the root ``"done"``/``"terminated"`` (for team-value losses). Messages
+    name the group, the space and the registered algorithms that would fit.
+    """
+    spec = get_spec(name)
+    groups = list(env.group_map)
+    multi = len(groups) > 1
+    if multi and not spec.multi_group:
+        raise ValueError(f"{spec.name} trains a single agent group, but this env has {len(groups)} groups {groups}; "
+                         f"algorithms that handle several groups: {_fitting_any_space(multi_group=True) or 'none'}.")
+    plan = dict(group_algorithms or {})
+    unknown = [g for g in plan if g not in groups]
+    if unknown:
+        raise ValueError(f"the per-group mapping names group(s) {unknown} that this env does not have; its groups "
+                         f"are {groups}.")
+    action_spec = env.full_action_spec
+    for g in groups:
+        if (g, "action") not in action_spec.keys(True, True):
+            raise ValueError(f"{spec.name} needs an action entry ({g!r}, 'action') in the env's action spec; "
+                             f"found {list(action_spec.keys(True, True))}.")
+        a = action_spec[g, "action"]
+        space = action_space_of(a)
+        algo = plan.get(g, spec.name)
+        if is_fixed(algo):
+            continue
+        algo_spec = get_spec(algo)
+        spaces, why = algo_spec.spaces_for(config if isinstance(config, algo_spec.config_cls) else None)
+        if space not in spaces:
+            fits = [n for n in _fitting(space, multi)
+                    if not why or ALGORITHMS[n].config_cls is not algo_spec.config_cls]
+            shape = tuple(a.shape[len(env.batch_size):])
+            choices = f", {a.space.n} choices" if hasattr(a.space, "n") else ""
+            raise ValueError(f"{algo_spec.name} supports {sorted(spaces)} actions{' ' + why if why else ''}, but group "
+                             f"{g!r} has {space} actions ({type(a).__name__}{choices}, per-env shape {shape}); "
+                             f"algorithms that fit: {fits or f'none registered for {space} actions'}.")
+        if (g, "reward") not in env.full_reward_spec.keys(True, True):
+            raise ValueError(f"{spec.name} needs a per-agent reward ({g!r}, 'reward'); the env's reward keys are "
+                             f"{env.reward_keys}.")
+    if spec.needs_state and "state" not in env.full_observation_spec.keys():
+        fits = [n for n in _fitting(action_space_of(action_spec[groups[0], "action"]), multi)
+                if not ALGORITHMS[n].needs_state]
+        raise ValueError(f"{spec.name} mixes agent values conditioned on a global 'state' at the root of the "
+                         f"observation spec, which this env lacks; algorithms without that need: {fits}.")
+    if spec.needs_root_done:
+        done_keys = env.full_done_spec.keys()
+        missing = [k for k in ("done", "terminated") if k not in done_keys]
+        if missing:
+            raise ValueError(f"{spec.name} reads the root flags {missing} (its loss has one team value), which this "
+                             f"env's done spec lacks; it has {env.done_keys}.")
+
+
+def build(name: str | Mapping[str, PlanEntry], env: EnvBase, config: Any | None = None, **overrides) -> AlgorithmParts:
+    """Check ``env`` fits algorithm ``name``, then build its :class:`AlgorithmParts`.
+
+    Args:
+        name: a registered algorithm (see :func:`list_algorithms`), or a per-group mapping
+            ``{group: algorithm or fixed policy}`` (see :func:`resolve_algorithm`).
+        env: the TorchRL env to train on (only its specs, group map and device are read).
+        config: a config of the algorithm's config class; ``None`` uses the defaults.
+        **overrides: config fields to replace (unknown fields raise a ``TypeError`` listing the valid ones).
+    """
+    name, plan = resolve_algorithm(name)
+    if plan:
+        overrides = merge_plan(overrides, plan)
+    spec = get_spec(name)
+    if config is None:
+        config = default_config(spec.name, **overrides)
+    else:
+        if not isinstance(config, spec.config_cls):
+            raise TypeError(f"config for {spec.name!r} must be a {spec.config_cls.__name__}, "
+                            f"got {type(config).__name__}.")
+        _check_overrides(spec.name, spec.config_cls, overrides)
+        config = dataclasses.replace(config, **overrides) if overrides else config
+        config.validate()
+    check_compatible(spec.name, env, getattr(config, "group_algorithms", None), config)
+    parts = spec.builder(env, _with_checkpoint_policies(config, env))
+    parts.config, parts.name, parts.on_policy = config, spec.name, spec.on_policy
+    return parts
+
+
+def _plan_entry(g: Any, a: Any) -> Any:
+    if not isinstance(g, str):
+        raise TypeError(f"a per-group mapping maps group names to algorithms, got the key {g!r}.")
+    if isinstance(a, TensorDictModuleBase):
+        return a
+    if isinstance(a, os.PathLike):
+        a = os.fspath(a)
+    if not isinstance(a, str):
+        raise TypeError(f"group {g!r}: a per-group entry is an algorithm name, 'random', a checkpoint path (.pt) or "
+                        f"a TorchRL policy module (TensorDictModuleBase), got {type(a).__name__} {a!r}.")
+    if a.endswith(".pt"):
+        return a
+    if a.lower() not in FIXED_POLICIES and a.lower() not in ALGORITHMS:
+        raise ValueError(f"group {g!r}: unknown algorithm {a!r}; registered algorithms are {list_algorithms()}, "
+                         f"fixed policies are {list(FIXED_POLICIES)}, a checkpoint path (.pt) or a policy module.")
+    return a.lower()
+
+
+def resolve_algorithm(algorithm: str | Mapping[str, PlanEntry]) -> tuple[str, dict[str, PlanEntry]]:
+    """``(registry name, per-group plan)`` of an algorithm argument.
+
+    A name gives ``(name, {})``. A mapping ``{group: entry}`` gives the first learning algorithm and the mapping
+    itself, which becomes the config's ``group_algorithms``: groups it names run that algorithm, or are held fixed
+    (they act and do not learn) to ``"random"`` (uniform actions), to the greedy policy of a marl-trl checkpoint
+    (a ``.pt`` path, trained on an env of the same layout) or to a given TorchRL policy module (a scripted policy
+    that writes ``(group, "action")``); the groups it does not name run the first algorithm. Every learning group
+    must use the same family (one config class, e.g. ``mappo`` with ``ippo``, or ``maddpg`` with ``iddpg``),
+    because a run has one update scheme: on-policy epochs or off-policy replay.
+
+    >>> resolve_algorithm("mappo")
+    ('mappo', {})
+    >>> resolve_algorithm({"adversaries": "mappo", "agents": "random"})
+    ('mappo', {'adversaries': 'mappo', 'agents': 'random'})
+    """
+    if isinstance(algorithm, str):
+        return get_spec(algorithm).name, {}
+    if not isinstance(algorithm, Mapping) or not algorithm:
+        raise TypeError(f"algorithm must be a registered name or a non-empty {{group: algorithm}} mapping, "
+                        f"got {algorithm!r}.")
+    plan = {g: _plan_entry(g, a) for g, a in algorithm.items()}
+    learners = [a for a in plan.values() if not is_fixed(a)]
+    if not learners:
+        raise ValueError(f"the per-group mapping {plan} has no learning group; give at least one group an algorithm "
+                         f"from {per_group_algorithms()}.")
+    first = get_spec(learners[0])
+    if "group_algorithms" not in _fields(first.config_cls):
+        raise ValueError(f"{first.name} trains every group alike and takes no per-group mapping; algorithms that do: "
+                         f"{per_group_algorithms()}.")
+    for a in learners:
+        if ALGORITHMS[a].config_cls is not first.config_cls:
+            same = [n for n, s in sorted(ALGORITHMS.items()) if s.config_cls is first.config_cls]
+            raise ValueError(f"the per-group mapping {plan} mixes {first.name} with {a}; one run has one update "
+                             f"scheme, so every learning group must use the same family: {same} with {first.name}.")
+    return first.name, plan
+
+
+def per_group_algorithms() -> list[str]:
+    """The registered algorithms that take a per-group mapping (their config has ``group_algorithms``)."""
+    return [n for n, s in sorted(ALGORITHMS.items()) if "group_algorithms" in _fields(s.config_cls)]
+
+
+def merge_plan(overrides: dict, plan: dict[str, PlanEntry]) -> dict:
+    """``overrides`` with ``group_algorithms=plan``; a different ``group_algorithms`` already there is an error."""
+    given = overrides.get("group_algorithms")
+    if given is not None and checkpointable_plan(given) != checkpointable_plan(plan):
+        raise ValueError(f"the per-group mapping {plan} and the override group_algorithms={dict(given)} disagree; "
+                         f"give one of them.")
+    return {**overrides, "group_algorithms": plan}
+
+
+def _with_checkpoint_policies(config: Any, env: EnvBase) -> Any:
+    """``config`` with every checkpoint path of its per-group plan replaced by that group's greedy policy module
+    (frozen), so the builders only ever see algorithm names, ``"random"`` and modules."""
+    plan = getattr(config, "group_algorithms", None)
+    if not plan or not any(isinstance(a, str) and a.endswith(".pt") for a in plan.values()):
+        return config
+    resolved = {g: group_policy_from_checkpoint(entry, env, g) if isinstance(entry, str) and entry.endswith(".pt")
+                else entry for g, entry in plan.items()}
+    return dataclasses.replace(config, group_algorithms=resolved)
+
+
+def group_policy_from_checkpoint(path: str | os.PathLike, env: EnvBase, group: str) -> TensorDictModuleBase:
+    """The greedy module of ``group`` in the policy of the marl-trl checkpoint at ``path`` (frozen: no gradients),
+    for an env of the checkpoint's layout; what a plan entry ``{group: "run/checkpoint.pt"}`` plays."""
+    policy, _ = policy_from_checkpoint(load_checkpoint(path), env, path=path)
+    module = group_module(policy, group)
+    if module is None:
+        raise ValueError(f"checkpoint {path} holds no policy for group {group!r} (its policy writes "
+                         f"{policy.out_keys}).")
+    return module.requires_grad_(False)
+
+
+def policy_from_checkpoint(ckpt: dict, env: EnvBase, path="checkpoint") -> tuple[TensorDictModuleBase, AlgorithmParts]:
+    """Rebuild the greedy policy stored in a loaded checkpoint (:func:`marl_trl.checkpoint.load_checkpoint`), for
+    an env of the same layout; returns ``(policy, parts)``."""
+    spec = get_spec(ckpt["algorithm"])
+    sig = env_signature(env)
+    if sig != ckpt["env_signature"]:
+        raise ValueError(f"checkpoint {path} was trained on an env with layout {ckpt['env_signature']}, "
+                         f"but this env has {sig}.")
+    parts = build(spec.name, env, spec.config_cls(**ckpt["config"]))
+    load_losses(parts, ckpt, path)
+    return parts.policy, parts

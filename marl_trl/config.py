@@ -1,0 +1,120 @@
+"""What every algorithm config shares: :class:`ConfigBase`, its field checks written once, and the tables of the
+choices a config may name (activations, optimisers, TD loss functions).
+
+The configs themselves live beside their builders (``marl_trl/algorithms/<family>.py``); nothing here knows an
+algorithm, an env or a loss.
+
+>>> from dataclasses import dataclass
+>>> @dataclass(frozen=True)
+... class Toy(ConfigBase):
+...     lr: float = 1e-3
+...     def validate(self):
+...         self.check_number("lr", low=0.0, low_open=True)
+>>> Toy(lr=-1.0)
+Traceback (most recent call last):
+...
+ValueError: Toy.lr must be a finite number > 0, got -1.0.
+"""
+
+from __future__ import annotations
+
+import math
+
+from torch import nn
+
+__all__ = ["ACTIVATIONS", "LOSS_FUNCTIONS", "OPTIMIZERS", "ConfigBase"]
+
+#: hidden-layer activations a config names by string
+ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+#: optimisers: "adam" is ``Adam(lr)``, "rmsprop" ``RMSprop(lr, alpha=0.99, eps=1e-5)`` (pymarl's QMIX settings)
+OPTIMIZERS = ("adam", "rmsprop")
+#: TD / value regression losses (TorchRL's ``loss_function`` names)
+LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+class ConfigBase:
+    """Shared set-up of the (frozen) config dataclasses: lists from the CLI or JSON become tuples / dicts, then
+    :meth:`validate` runs, so a config that exists is a valid one. The ``check_*`` methods raise a ``ValueError``
+    that names the field, what it must be and what it is."""
+
+    def __post_init__(self) -> None:
+        if isinstance(getattr(self, "hidden_sizes", None), list):
+            object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
+        if hasattr(self, "group_algorithms"):
+            object.__setattr__(self, "group_algorithms", dict(self.group_algorithms or {}))
+        self.validate()
+
+    def validate(self) -> None:  # pragma: no cover - every config defines its own
+        raise NotImplementedError
+
+    @property
+    def activation_class(self) -> type[nn.Module]:
+        return ACTIVATIONS[self.activation]
+
+    # -------------------------------------------------------------------------------------------- field checks
+    def bad(self, name: str, want: str) -> ValueError:
+        """The ``ValueError`` of field ``name``, which must be ``want``."""
+        return ValueError(f"{type(self).__name__}.{name} must be {want}, got {getattr(self, name)!r}.")
+
+    def check_ints(self, *names: str, minimum: int = 1) -> None:
+        for name in names:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+                raise self.bad(name, f"an int >= {minimum}")
+
+    def check_number(self, name: str, low: float = -math.inf, high: float = math.inf, *, low_open: bool = False,
+                     high_open: bool = False, none_ok: bool = False) -> None:
+        """A finite number in the interval ``low .. high`` (each end closed unless ``*_open``)."""
+        v = getattr(self, name)
+        if v is None and none_ok:
+            return
+        ok = _is_number(v) and math.isfinite(v) and (v > low if low_open else v >= low) and (
+            v < high if high_open else v <= high)
+        if not ok:
+            if math.isinf(low) and math.isinf(high):
+                want = "a finite number"
+            elif math.isinf(high):
+                want = f"a finite number {'>' if low_open else '>='} {low:g}"
+            elif math.isinf(low):
+                want = f"a finite number {'<' if high_open else '<='} {high:g}"
+            else:
+                want = f"a number in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+            raise self.bad(name, want + (" or None" if none_ok else ""))
+
+    def check_probabilities(self, *names: str) -> None:
+        for name in names:
+            self.check_number(name, 0.0, 1.0)
+
+    def check_choice(self, name: str, choices) -> None:
+        if getattr(self, name) not in choices:
+            raise self.bad(name, f"one of {list(choices)}")
+
+    def check_bools(self, *names: str) -> None:
+        for name in names:
+            if not isinstance(getattr(self, name), bool):
+                raise self.bad(name, "a bool")
+
+    def check_not_above(self, low: str, high: str, why: str) -> None:
+        """Field ``low`` must not exceed field ``high``."""
+        if getattr(self, low) > getattr(self, high):
+            raise self.bad(low, f"<= {high} ({getattr(self, high)}): {why}")
+
+    def check_networks(self, *, empty_ok: bool = False) -> None:
+        """``hidden_sizes`` (a tuple of ints >= 1; empty only if ``empty_ok``), ``activation``, ``share_params``,
+        ``agent_id``."""
+        h = self.hidden_sizes
+        if not isinstance(h, tuple) or not (h or empty_ok) or not all(
+                isinstance(x, int) and not isinstance(x, bool) and x >= 1 for x in h):
+            raise self.bad("hidden_sizes", f"a {'' if empty_ok else 'non-empty '}tuple of ints >= 1")
+        self.check_choice("activation", sorted(ACTIVATIONS))
+        self.check_bools("share_params", "agent_id")
+
+    def check_optimisation(self) -> None:
+        """``lr`` (finite > 0), ``max_grad_norm`` (finite > 0 or None) and ``optimizer``."""
+        self.check_number("lr", 0.0, low_open=True)
+        self.check_number("max_grad_norm", 0.0, low_open=True, none_ok=True)
+        self.check_choice("optimizer", OPTIMIZERS)

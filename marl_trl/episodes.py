@@ -1,0 +1,111 @@
+"""Episode statistics over any batched or unbatched multi-agent TorchRL env: the one implementation of running
+returns (:class:`RunningReturns`), greedy rollouts until ``N`` episodes ended (:func:`episode_returns`), their
+summary, and the normalized score formula.
+
+The episode return of a group is the sum over the episode of its agents' mean reward. For the cooperative envs, whose
+agents all carry the team reward (navigation), that is the team return; for simple_spread it is the per-agent return.
+:func:`marl_trl.evaluate` (checkpoints, registered env names, baselines) is built on these in
+:mod:`marl_trl.evaluation`.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+__all__ = ["RunningReturns", "episode_returns", "normalized", "reward_groups", "summarize"]
+
+
+def reward_groups(env: EnvBase) -> dict[str, tuple]:
+    """``{group: reward_key}`` for every nested ``(group, "reward")`` key of ``env`` (root rewards map to ``""``)."""
+    return {(k[0] if isinstance(k, tuple) else ""): k for k in env.reward_keys}
+
+
+class RunningReturns:
+    """Per-row running returns of every reward group of ``env``; :meth:`update` adds rewards and hands back the
+    returns of the episodes that ended, per group, in the order they ended.
+
+    >>> import envs
+    >>> env = envs.make_env("two_step", num_envs=4, seed=0)
+    >>> tracker = RunningReturns(env)
+    >>> ended = tracker.update(env.rollout(4, break_when_any_done=False))  # two 2-step episodes per row
+    >>> len(ended["agents"])
+    8
+    """
+
+    def __init__(self, env: EnvBase) -> None:
+        self.groups = reward_groups(env)
+        self.rows = max(1, env.batch_size.numel())
+        self.running = {g: torch.zeros(self.rows) for g in self.groups}
+
+    def update(self, data: TensorDictBase) -> dict[str, list[float]]:
+        """Add the rewards of ``data`` (a step ``[rows]`` or a collected batch ``[rows, T]``, with ``"next"``)."""
+        nxt = data.get("next")
+        done = nxt.get("done").reshape(self.rows, -1).cpu()  # [rows, T]
+        out: dict[str, list[float]] = {g: [] for g in self.groups}
+        for g, key in self.groups.items():
+            r = nxt.get(key).reshape(self.rows, done.shape[1], -1).float().mean(-1).cpu()  # [rows, T]
+            run = self.running[g]
+            for t in range(done.shape[1]):
+                run += r[:, t]
+                d = done[:, t]
+                if d.any():
+                    out[g].extend(run[d].tolist())
+                    run[d] = 0.0
+        return out
+
+
+@torch.no_grad()
+def episode_returns(env: EnvBase, policy: TensorDictModuleBase | None, episodes: int, seed: int | None = None,
+                    max_steps: int = 100_000) -> dict[str, torch.Tensor]:
+    """Run ``policy`` (random actions when ``None``) until ``episodes`` episodes have ended; return their returns.
+
+    All batch rows run at once; each row contributes the episodes it finishes, first ones first, until ``episodes``
+    are collected. Exploration is off (``ExplorationType.DETERMINISTIC``), so greedy policies act greedily.
+
+    Returns:
+        ``{group: float tensor [episodes]}`` of per-episode returns (group-mean reward summed over the episode).
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}.")
+    if seed is not None:
+        env.set_seed(seed)
+    tracker = RunningReturns(env)
+    finished: dict[str, list[float]] = {g: [] for g in tracker.groups}
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        for _ in range(max_steps):
+            td = policy(td) if policy is not None else env.rand_action(td)
+            td, td_next = env.step_and_maybe_reset(td)
+            for g, rets in tracker.update(td).items():
+                finished[g].extend(rets)
+            if len(next(iter(finished.values()))) >= episodes:
+                break
+            td = td_next
+        else:
+            count = len(next(iter(finished.values())))
+            raise RuntimeError(f"only {count} of {episodes} episodes ended within {max_steps} steps.")
+    return {g: torch.tensor(v[:episodes]) for g, v in finished.items()}
+
+
+def summarize(returns: dict[str, torch.Tensor]) -> dict:
+    """``mean``/``std`` of the first group's returns plus per-group figures (``mean/<group>``)."""
+    first = next(iter(returns))
+    out = {"mean": float(returns[first].mean()), "std": float(returns[first].std(unbiased=False)),
+           "episodes": int(returns[first].numel())}
+    for g, r in returns.items():
+        out[f"mean/{g}"] = float(r.mean())
+        out[f"std/{g}"] = float(r.std(unbiased=False))
+    return out
+
+
+def normalized(value: float, random: float, oracle: float) -> float:
+    """The normalized score ``(R − R_random) / (R_oracle − R_random)``: 0 for random, 1 for the oracle.
+
+    >>> normalized(-5.0, random=-10.0, oracle=0.0)
+    0.5
+    """
+    return (float(value) - random) / (oracle - random)

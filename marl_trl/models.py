@@ -1,0 +1,223 @@
+"""Every reusable network of marl-trl: plain ``nn.Module``s over ``[*B, n_agents, d]`` tensors, no keys.
+
+A TorchRL user imports networks from here and wraps them in ``TensorDictModule`` with their own keys. The algorithm
+files (:mod:`marl_trl.algorithms`) build these into policies, critics and mixers; nothing here knows about configs,
+envs or losses.
+
+- :class:`AgentIdEncoder` — one-hot agent ids appended to each agent's input.
+- :class:`AgentNet` — per-agent MLP (shared or per-agent parameters) over each agent's inputs.
+- :class:`CentralNet` — one trunk over the joint input, one head per agent.
+- :class:`AgentStateNet` — the global state broadcast to every agent before an :class:`AgentNet`.
+- :class:`Denormalized` — a critic predicting in normalised units (MAPPO's value normalisation).
+- :class:`OneHotActions` — integer actions turned into one-hots in front of a critic.
+- :class:`GumbelSoftmaxAction` — straight-through Gumbel-softmax action head (MADDPG on discrete actions).
+- :class:`RandomActions` — uniform random actions of an action spec (a fixed, non-learning group).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torchrl.data import TensorSpec
+from torchrl.envs.utils import ExplorationType, exploration_type
+from torchrl.modules import MLP, MultiAgentMLP
+
+__all__ = ["AgentIdEncoder", "AgentNet", "AgentStateNet", "CentralNet", "Denormalized", "GumbelSoftmaxAction",
+           "OneHotActions", "RandomActions"]
+
+
+class AgentIdEncoder(nn.Module):
+    """Append a one-hot agent id to every agent's input, so one shared network can still tell agents apart.
+
+    ``[*B, n_agents, d] -> [*B, n_agents, d + n_agents]`` (a named module rather than a lambda, so it pickles).
+
+    Args:
+        n_agents: size of the agent dimension (``-2``) and of the one-hot id.
+
+    >>> AgentIdEncoder(2)(torch.zeros(5, 2, 3)).shape
+    torch.Size([5, 2, 5])
+    >>> AgentIdEncoder(2)(torch.zeros(1, 2, 1))[0].tolist()
+    [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    """
+
+    def __init__(self, n_agents: int) -> None:
+        super().__init__()
+        self.n_agents = int(n_agents)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if obs.ndim < 2 or obs.shape[-2] != self.n_agents:
+            raise ValueError(f"AgentIdEncoder expected input with shape [*B, n_agents={self.n_agents}, d], "
+                             f"got {tuple(obs.shape)}.")
+        eye = torch.eye(self.n_agents, dtype=obs.dtype, device=obs.device)  # [n_agents, n_agents]
+        return torch.cat([obs, eye.expand(*obs.shape[:-2], self.n_agents, self.n_agents)], dim=-1)
+
+    def extra_repr(self) -> str:
+        return f"n_agents={self.n_agents}"
+
+
+class AgentNet(nn.Module):
+    """Per-agent network: the agent's inputs concatenated (plus a one-hot id) through a ``MultiAgentMLP``.
+
+    ``(x_1 [*B, n_agents, d_1], ...) -> [*B, n_agents, n_outputs]``; with ``centralized=True`` every agent's output
+    sees all agents' inputs (``MultiAgentMLP``'s own flag).
+
+    >>> net = AgentNet(3, 2, n_agents=4, agent_id=True, hidden_sizes=(8,))
+    >>> net(torch.zeros(5, 4, 2), torch.zeros(5, 4, 1)).shape
+    torch.Size([5, 4, 2])
+    """
+
+    def __init__(self, in_features: int, n_outputs: int, n_agents: int, *, agent_id: bool = True,
+                 share_params: bool = True, centralized: bool = False, hidden_sizes: tuple[int, ...] = (64, 64),
+                 activation_class: type[nn.Module] = nn.Tanh, device=None) -> None:
+        super().__init__()
+        self.id = AgentIdEncoder(n_agents) if agent_id else None
+        self.mlp = MultiAgentMLP(in_features + (n_agents if agent_id else 0), n_outputs, n_agents,
+                                 centralized=centralized, share_params=share_params, device=device,
+                                 depth=len(hidden_sizes), num_cells=list(hidden_sizes),
+                                 activation_class=activation_class)
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        x = torch.cat(inputs, -1) if len(inputs) > 1 else inputs[0]
+        return self.mlp(self.id(x) if self.id is not None else x)
+
+    @torch.no_grad()
+    def scale_last_layer(self, gain: float) -> None:
+        """Multiply the output layer's weights by ``gain`` (MAPPO's small policy-head init, gain 0.01)."""
+        last = max(self.mlp.params.keys(), key=int)
+        self.mlp.params[last]["weight"].mul_(gain)
+        self.mlp.params[last]["bias"].zero_()
+
+
+class CentralNet(nn.Module):
+    """Centralised network of one group: an MLP over the joint input, one output head per agent.
+
+    Inputs are root tensors ``[*B, d]`` (e.g. the global ``"state"``) or per-agent tensors ``[*B, n_agents, d]``
+    (flattened to ``[*B, n_agents * d]``), as ``agent_inputs`` says; the output is ``[*B, n_agents, n_outputs]``.
+    Each agent has its own head on a shared trunk, so agents with different rewards get different values (unlike a
+    shared centralised ``MultiAgentMLP``, whose agents all get the same output).
+
+    >>> net = CentralNet(6 + 4 * 2, 4, agent_inputs=(False, True), hidden_sizes=(8,))
+    >>> net(torch.zeros(5, 6), torch.zeros(5, 4, 2)).shape
+    torch.Size([5, 4, 1])
+    """
+
+    def __init__(self, in_features: int, n_agents: int, n_outputs: int = 1, *, agent_inputs: tuple[bool, ...],
+                 hidden_sizes: tuple[int, ...] = (64, 64), activation_class: type[nn.Module] = nn.Tanh,
+                 device=None) -> None:
+        super().__init__()
+        self.n_agents, self.n_outputs, self.agent_inputs = int(n_agents), int(n_outputs), tuple(agent_inputs)
+        self.mlp = MLP(in_features=in_features, out_features=self.n_agents * self.n_outputs,
+                       depth=len(hidden_sizes), num_cells=list(hidden_sizes), activation_class=activation_class,
+                       device=device)
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        if len(inputs) != len(self.agent_inputs):
+            raise ValueError(f"CentralNet expected {len(self.agent_inputs)} inputs, got {len(inputs)}.")
+        flat = [t.flatten(-2) if per_agent else t for t, per_agent in zip(inputs, self.agent_inputs, strict=True)]
+        x = torch.cat(flat, -1)
+        return self.mlp(x).unflatten(-1, (self.n_agents, self.n_outputs))  # [*B, n_agents, n_outputs]
+
+
+class Denormalized(nn.Module):
+    """A critic whose network predicts values in normalised units: ``V = value_norm.denormalize(net(x))``.
+
+    MAPPO's value normalisation: the network's output stays on a unit scale whatever the return scale, so it needs
+    no thousands of steps to reach returns of -80; GAE sees real-scale values, and the loss (which normalises target
+    and prediction with the same running stats) regresses the raw output on the normalised target. The
+    ``ValueNorm`` is held by reference, not as a submodule: the loss owns, updates and checkpoints its statistics.
+    """
+
+    def __init__(self, net: nn.Module, value_norm) -> None:
+        super().__init__()
+        self.net = net
+        self.__dict__["value_norm"] = value_norm
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.value_norm.denormalize(self.net(*inputs))
+
+
+class AgentStateNet(nn.Module):
+    """``(obs [*B, n, d], state [*B, s]) -> net([obs_i ‖ state]) [*B, n, out]``: the state broadcast to every agent.
+
+    >>> AgentStateNet(AgentNet(3 + 2, 1, n_agents=2, hidden_sizes=(4,)))(torch.zeros(5, 2, 3), torch.zeros(5, 2)).shape
+    torch.Size([5, 2, 1])
+    """
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, obs: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        return self.net(obs, state.unsqueeze(-2).expand(*obs.shape[:-1], state.shape[-1]))
+
+
+class OneHotActions(nn.Module):
+    """Critic input adapter: the inputs at the positions given by ``n_classes`` are integer actions ``[*B, n]``,
+    turned into one-hots ``[*B, n, A]`` (other groups' discrete actions as stored); the rest pass through.
+
+    >>> net = OneHotActions(lambda *x: torch.cat([x[0], x[1].flatten(-2)], -1), n_classes=(None, 3))
+    >>> net(torch.zeros(2, 1), torch.tensor([[0, 2], [1, 1]])).tolist()
+    [[0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0]]
+    """
+
+    def __init__(self, net, n_classes: tuple[int | None, ...]) -> None:
+        super().__init__()
+        self.net, self.n_classes = net, tuple(n_classes)
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        dtype = next(x.dtype for x, k in zip(inputs, self.n_classes) if k is None)
+        return self.net(*(x if k is None else F.one_hot(x.long(), k).to(dtype) for x, k in zip(inputs, self.n_classes)))
+
+
+class GumbelSoftmaxAction(nn.Module):
+    """Logits ``[*B, n, A]`` -> ``(one-hot [*B, n, A], index [*B, n])``: a straight-through Gumbel-softmax sample.
+
+    Under ``ExplorationType.RANDOM`` (collection, and the DDPG loss, whose ``deterministic_sampling_mode`` the
+    builder sets to ``RANDOM``) and when no exploration type is set, it draws
+    ``F.gumbel_softmax(logits, tau, hard=True)``: the forward value is the one-hot of a sample of
+    ``Categorical(logits)``, the gradient that of the relaxed sample. Under ``DETERMINISTIC``/``MODE``/``MEAN`` it
+    returns the one-hot of the argmax.
+
+    >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
+    >>> logits = torch.tensor([[0.0, 3.0, 0.0]], requires_grad=True)
+    >>> with set_exploration_type(ExplorationType.DETERMINISTIC):
+    ...     onehot, index = GumbelSoftmaxAction()(logits)
+    >>> onehot.tolist(), index.tolist()
+    ([[0.0, 1.0, 0.0]], [1])
+    >>> onehot, index = GumbelSoftmaxAction()(logits)
+    >>> onehot.sum().item(), onehot.requires_grad
+    (1.0, True)
+    """
+
+    def __init__(self, temperature: float = 1.0) -> None:
+        super().__init__()
+        self.temperature = float(temperature)
+
+    def forward(self, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if exploration_type() in (ExplorationType.RANDOM, None):
+            onehot = F.gumbel_softmax(logits, tau=self.temperature, hard=True)
+        else:
+            onehot = F.one_hot(logits.argmax(-1), logits.shape[-1]).to(logits.dtype)
+        return onehot, onehot.detach().argmax(-1)
+
+    def extra_repr(self) -> str:
+        return f"temperature={self.temperature}"
+
+
+class RandomActions(nn.Module):
+    """Uniform random actions of one group's action spec, drawn from torch's global RNG (so runs stay seeded).
+
+    ``obs [*B, n_agents, obs_dim] -> action [*B, *spec.shape]``: the observation only gives the batch shape.
+
+    >>> from torchrl.data import Categorical
+    >>> RandomActions(Categorical(5, shape=(3,)))(torch.zeros(2, 3, 4)).shape
+    torch.Size([2, 3])
+    """
+
+    def __init__(self, spec: TensorSpec) -> None:
+        super().__init__()
+        self.spec = spec.clone()
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.spec.rand(obs.shape[:-2]).to(obs.device)

@@ -1,0 +1,77 @@
+"""What a run shows: metrics through ``torchrl.record.loggers`` (CSV or TensorBoard), the learning-curve PNG, and
+the TorchRL chatter a normal run keeps out of the user's terminal. Nothing here trains or evaluates."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+from pathlib import Path
+
+__all__ = ["log_scalars", "make_logger", "plot_learning_curve", "quiet_torchrl"]
+
+
+def make_logger(kind: str | None, log_dir: str | None):
+    """A TorchRL ``CSVLogger`` (``kind="csv"``) or ``TensorboardLogger`` under ``log_dir``, or ``None``."""
+    if log_dir is None or kind in (None, "none", ""):
+        return None
+    from torchrl.record.loggers import CSVLogger, TensorboardLogger
+
+    if kind == "csv":
+        return CSVLogger(exp_name="logs", log_dir=log_dir)
+    if kind == "tensorboard":
+        return TensorboardLogger(exp_name="tensorboard", log_dir=log_dir)
+    raise ValueError(f"logger must be 'csv', 'tensorboard' or None, got {kind!r}.")
+
+
+def log_scalars(logger, record: dict, frames: int) -> None:
+    """Log every finite numeric entry of ``record`` whose name is namespaced (``"train/..."``, ``"loss/..."``)."""
+    if logger is None:
+        return
+    for name, value in record.items():
+        if "/" in name and isinstance(value, (int, float)) and math.isfinite(value):
+            logger.log_scalar(name, float(value), step=frames)
+
+
+def plot_learning_curve(history: list[dict], path: Path, title: str, baseline: dict | None = None) -> Path:
+    """Save eval return vs frames (with random/oracle lines where known) as a PNG; returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = [(h["frames"], h["eval/episode_return"]) for h in history if "eval/episode_return" in h]
+    train_pts = [(h["frames"], h["train/episode_return"]) for h in history if "train/episode_return" in h]
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    if train_pts:
+        ax.plot(*zip(*train_pts), color="0.7", lw=1, label="train (exploring)")
+    if pts:
+        ax.plot(*zip(*pts), marker="o", ms=3, label="eval (greedy)")
+    if baseline:
+        ax.axhline(baseline["random"], color="tab:red", ls="--", label=f"random {baseline['random']:.1f}")
+        ax.axhline(baseline["oracle"], color="tab:green", ls="--", label=f"oracle {baseline['oracle']:.1f}")
+    ax.set_xlabel("frames")
+    ax.set_ylabel("episode return")
+    ax.set_title(title)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+class _DropStorageInit(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Initialized LazyTensorStorage")
+
+
+@contextlib.contextmanager
+def quiet_torchrl():
+    """Within the block, drop TorchRL's ``Initialized LazyTensorStorage ...`` INFO line (printed at every first
+    replay-buffer write); every other TorchRL message still shows."""
+    torchrl_logger, dropper = logging.getLogger("torchrl"), _DropStorageInit()
+    torchrl_logger.addFilter(dropper)
+    try:
+        yield
+    finally:
+        torchrl_logger.removeFilter(dropper)

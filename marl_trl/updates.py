@@ -1,0 +1,107 @@
+"""One iteration's learning, shared by every algorithm: gradient steps on replay samples (off-policy) or on
+minibatches of the batch just collected (on-policy), and the guards that stop a run at the first NaN/inf with a
+message naming the loss term, the parameters or the collected entry and the iteration."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+
+from .algorithms.parts import AlgorithmParts, sum_losses
+from .checkpoint import RunState
+
+__all__ = ["collect_checked", "nonfinite_parameters", "update"]
+
+
+def _check_finite(loss_td: TensorDictBase, iteration: int, algorithm: str) -> None:
+    for k, v in loss_td.items():
+        if isinstance(k, str) and k.startswith("loss") and not torch.isfinite(v).all():
+            raise FloatingPointError(f"{algorithm}: loss term {k!r} is {v.item()} at iteration {iteration}; training "
+                                     f"stopped (the last good checkpoint is kept). Lower lr or clip gradients.")
+
+
+def nonfinite_parameters(parts: AlgorithmParts) -> list[str]:
+    return [f"{g}/{n}" if g else n for g, loss in parts.losses().items() for n, p in loss.named_parameters()
+            if not torch.isfinite(p).all()]
+
+
+def collect_checked(collector, parts: AlgorithmParts, iteration: int):
+    """Yield the collector's batches; stop with a ``FloatingPointError`` naming the entry and the iteration when the
+    policy's outputs (or anything else collected) are not finite.
+
+    A policy that emits NaN usually fails inside the collector already (a distribution refusing NaN logits, the env
+    refusing NaN actions); that error is re-raised as a ``FloatingPointError`` when the networks hold non-finite
+    parameters, so the message says where the NaN came from. ``iteration`` counts the iterations done before.
+    """
+    batches = iter(collector)
+    while True:
+        iteration += 1
+        try:
+            batch = next(batches)
+        except StopIteration:
+            return
+        except (ValueError, RuntimeError) as exc:
+            bad = nonfinite_parameters(parts)
+            if bad:
+                raise FloatingPointError(f"{parts.name}: the policy's outputs are not finite at iteration "
+                                         f"{iteration}: parameters {bad[:4]} hold NaN/inf; training stopped, "
+                                         f"the last good checkpoint is kept.") from exc
+            raise
+        for key, value in batch.items(True, True):
+            if value.is_floating_point() and not torch.isfinite(value).all():
+                raise FloatingPointError(f"{parts.name}: the collected batch holds non-finite values in {key!r} at "
+                                         f"iteration {iteration} (policy outputs or observations); training "
+                                         f"stopped before the update, the last good checkpoint is kept.")
+        yield batch
+
+
+def _gradient_step(run: RunState, sample: TensorDictBase, totals: dict) -> None:
+    """One optimiser step of the run's loss(es) on ``sample``; accumulates the logged terms into ``totals``."""
+    parts, cfg = run.parts, run.config
+    losses = []
+    for g, loss_module in parts.losses().items():
+        loss_td = loss_module(sample)
+        _check_finite(loss_td, run.iteration, f"{parts.name}{'/' + g if g else ''}")
+        losses.append(sum_losses(loss_td, parts.loss_keys))
+        for k, v in loss_td.items():
+            if isinstance(k, str) and k.startswith("loss"):
+                name = f"{k}/{g}" if g else k
+                totals[name] = totals.get(name, 0.0) + float(v.detach())
+    run.optimizer.zero_grad(set_to_none=True)
+    sum(losses).backward()
+    max_norm = cfg.max_grad_norm
+    grad_norm = float(torch.nn.utils.clip_grad_norm_(list(parts.parameters()),
+                                                     max_norm if max_norm is not None else math.inf))
+    if not math.isfinite(grad_norm):
+        # clipping a non-finite gradient would write NaN into every parameter and the policy's outputs
+        raise FloatingPointError(f"{parts.name}: the gradient norm is {grad_norm} at iteration {run.iteration} "
+                                 f"(every loss term was finite); training stopped before the optimiser step, the "
+                                 f"last good checkpoint is kept. Lower lr or clip gradients.")
+    if max_norm is not None:
+        totals["grad_norm"] = totals.get("grad_norm", 0.0) + grad_norm
+    run.optimizer.step()
+    if parts.target_updater is not None:
+        parts.target_updater.step()
+    totals["_n"] = totals.get("_n", 0) + 1
+
+
+def update(run: RunState, processed: TensorDictBase, device) -> dict[str, float]:
+    """Off-policy: store the batch, take ``updates_per_batch`` steps on replay samples. On-policy: ``num_epochs``
+    passes of shuffled minibatches of ``minibatch_size`` over the batch just collected."""
+    totals: dict[str, float] = {}
+    cfg = run.config
+    if run.buffer is not None:
+        run.buffer.extend(processed.reshape(-1).to(device))
+        for _ in range(cfg.updates_per_batch):
+            _gradient_step(run, run.buffer.sample(), totals)
+    else:
+        data = processed.reshape(-1).to(device)
+        n, mb = data.numel(), min(cfg.minibatch_size, data.numel())
+        for _ in range(cfg.num_epochs):
+            perm = torch.randperm(n, device=data.device)
+            for start in range(0, n - mb + 1, mb):
+                _gradient_step(run, data[perm[start:start + mb]], totals)
+    steps = max(1, totals.pop("_n", 1))
+    return {f"loss/{k}": v / steps for k, v in totals.items()}
