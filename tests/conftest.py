@@ -14,7 +14,7 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 
 #: the test extra of pyproject.toml: the suite needs all of it, so a missing package fails the run (never a skip).
-TEST_EXTRA = ("hypothesis", "mpe2", "pytest_timeout", "tensorboard")
+TEST_EXTRA = ("hypothesis", "importlinter", "mpe2", "pytest_timeout", "tensorboard")
 
 
 def pytest_configure(config):
