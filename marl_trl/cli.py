@@ -32,6 +32,7 @@ def parse_assignment(text: str) -> tuple[str, object]:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="marl-trl", description="Multi-agent RL on TorchRL.")
+    p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train an algorithm on an env")
@@ -66,7 +67,19 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    """Run the CLI; a user's mistake (a bad value, an unknown env or field, a corrupt checkpoint) prints
+    ``marl-trl: error: <message>`` and exits 2, as argparse does for its own errors (``--debug``: the traceback)."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        return _run(args)
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        if args.debug:
+            raise
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
+
+
+def _run(args: argparse.Namespace) -> int:
     import marl_trl
 
     if args.command == "envs":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import inspect
 import os
 
 import pytest
@@ -12,6 +13,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import torch  # noqa: E402
 
 torch.set_num_threads(1)
+
+import envs  # noqa: E402
 
 #: the test extra of pyproject.toml: the suite needs all of it, so a missing package fails the run (never a skip).
 TEST_EXTRA = ("hypothesis", "importlinter", "mpe2", "pytest_timeout", "tensorboard")
@@ -23,23 +26,31 @@ def pytest_configure(config):
         raise pytest.UsageError(f"the test suite needs the test extra, but {missing} is not installed; install it with "
                                 f"`pip install -c requirements.lock -e '.[test]'` (what `make test` does).")
 
-#: (name, kwargs) covering every registered env and both action types where an env has them.
-ENV_CONFIGS = [
-    ("navigation", {}),
-    ("navigation", {"continuous_actions": True}),
-    ("navigation", {"observe_agents": True, "n_agents": 2, "n_landmarks": 4}),
-    ("simple_spread", {}),
-    ("simple_spread", {"continuous_actions": True}),
-    ("simple_tag", {}),
-    ("simple_tag", {"continuous_actions": True}),
-    ("simple_spread", {"N": 4, "num_agent_neighbors": 2, "radius": 0.8, "knn_mode": "masked",
-                       "terminate_on_success": True}),
-    ("simple_tag", {"num_good": 2, "num_agent_neighbors": 2, "num_landmark_neighbors": 1, "curriculum": True}),
-    ("two_step", {}),
-    ("matrix", {"preset": "climbing"}),
-    ("matrix", {"preset": "prisoners_dilemma"}),
-]
-PARTICLE_ENVS = ["navigation", "simple_spread", "simple_tag"]
+#: configurations beyond each registered env's defaults and its continuous variant (options worth covering).
+EXTRA_CONFIGS = {
+    "navigation": [{"observe_agents": True, "n_agents": 2, "n_landmarks": 4}],
+    "simple_spread": [{"N": 4, "num_agent_neighbors": 2, "radius": 0.8, "knn_mode": "masked",
+                       "terminate_on_success": True}],
+    "simple_tag": [{"num_good": 2, "num_agent_neighbors": 2, "num_landmark_neighbors": 1, "curriculum": True}],
+    "matrix": [{"preset": "climbing"}, {"preset": "prisoners_dilemma"}],
+}
+
+
+def _registry_configs() -> list[tuple[str, dict]]:
+    """(name, kwargs) for every env of ``envs.REGISTRY``: its defaults, its continuous variant where its core takes
+    ``continuous_actions``, and :data:`EXTRA_CONFIGS`; a newly registered env is covered without editing this."""
+    out = []
+    for name in envs.list_envs():
+        out.append((name, {}))
+        if "continuous_actions" in inspect.signature(envs.core_class(name).__init__).parameters:
+            out.append((name, {"continuous_actions": True}))
+        out += [(name, kw) for kw in EXTRA_CONFIGS.get(name, [])]
+    return out
+
+
+ENV_CONFIGS = _registry_configs()
+#: the registered envs with a renderer (particle worlds)
+PARTICLE_ENVS = [n for n in envs.list_envs() if envs.core_class(n).render is not envs.BatchedCore.render]
 
 
 def config_id(cfg) -> str:

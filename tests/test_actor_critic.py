@@ -86,7 +86,7 @@ def test_each_group_loss_reads_its_own_keys_at_the_reward_shape(name):
     for g, loss in parts.loss.items():
         keys = loss.tensor_keys
         assert (keys.reward, keys.done, keys.terminated) == ((g, "reward"), (g, "done"), (g, "terminated"))
-        if name in ON_POLICY:  # the actor writes the log-prob where the loss reads it (pitfall 5)
+        if name in ON_POLICY:  # the actor writes the log-prob at (group, "action_log_prob"), where the loss reads it
             assert keys.sample_log_prob == (g, "action_log_prob") == loss.actor_network.log_prob_keys[0]
             assert (keys.advantage, keys.value) == ((g, "advantage"), (g, "state_value"))
             assert loss.normalize_advantage_exclude_dims == (-2,)  # per-agent advantage normalisation

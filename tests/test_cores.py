@@ -9,7 +9,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import envs
-from envs.core.navigation import coverage_reward
 
 
 def row(actions, i):
@@ -100,7 +99,6 @@ def test_navigation_reward_formula_and_world_bounds(seed, n, m, cont):
         dist = np.linalg.norm(core.landmark_pos[:, :, None] - core.agent_pos[:, None], axis=-1)
         expected = -dist.min(axis=2).sum(axis=1)
         np.testing.assert_allclose(out.rewards["agents"], np.repeat(expected[:, None], n, 1), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(coverage_reward(core.agent_pos, core.landmark_pos), expected, atol=1e-12)
 
 
 def test_navigation_observation_layout():

@@ -42,12 +42,32 @@ def strip_timing(history):
     return [{k: v for k, v in h.items() if k not in TIMING_KEYS and not k.startswith("perf/")} for h in history]
 
 
+class Snapshot:
+    """A training callback that keeps a copy of the parameters after iteration 1."""
+
+    def __init__(self) -> None:
+        self.params: list[torch.Tensor] = []
+
+    def __call__(self, record, run) -> None:
+        if record["iteration"] == 1:
+            self.params = [p.detach().clone() for p in run.parts.parameters()]
+
+    def moved(self, parts) -> bool:
+        """Whether iteration 2's updates changed every trained network (a learner that never steps fails)."""
+        return all(not torch.equal(a, b.detach()) for a, b in zip(self.params, parts.parameters()) if a.numel() > 1)
+
+
 @pytest.mark.parametrize("algorithm", marl_trl.list_algorithms())
 def test_every_algorithm_trains_two_iterations_on_navigation(algorithm, tmp_path):
-    result = marl_trl.train(algorithm, env="navigation", log_dir=tmp_path, **tiny(algorithm))
+    snap = Snapshot()
+    result = marl_trl.train(algorithm, env="navigation", log_dir=tmp_path, callback=snap, **tiny(algorithm))
     assert [h["frames"] for h in result.history] == [100, 200]
     assert all(loss_terms(h) and all(map(math.isfinite, loss_terms(h).values())) for h in result.history)
-    assert result.normalized_score is not None and result.eval_return < 0
+    assert snap.params and snap.moved(result.parts)
+    # the reported figures are what the returned policy gets on the same eval episodes
+    again = marl_trl.evaluate(result.policy, env="navigation", episodes=10, seed=123)
+    assert again["mean"] == pytest.approx(result.eval_return, abs=1e-5)
+    assert result.normalized_score == pytest.approx(again["normalized_score"], abs=1e-6)
     assert (tmp_path / "checkpoint.pt").is_file() and (tmp_path / "learning_curve.png").is_file()
     assert (tmp_path / "logs" / "scalars" / "eval" / "episode_return.csv").is_file()
     td = marl_trl.make_env("navigation", num_envs=2).rollout(3, result.policy)
@@ -58,10 +78,14 @@ def test_every_algorithm_trains_two_iterations_on_navigation(algorithm, tmp_path
 def test_every_algorithm_trains_on_wrapped_mpe2_simple_spread(algorithm):
     simple_spread = marl_trl.mpe2_module("simple_spread")
     env = marl_trl.wrap_pettingzoo(simple_spread.parallel_env(N=3, max_cycles=25))
-    result = marl_trl.train(algorithm, env=env, **tiny(algorithm, num_envs=1, total_frames=50, frames_per_batch=25,
-                                                       eval_episodes=2))
+    snap = Snapshot()
+    result = marl_trl.train(algorithm, env=env, callback=snap, **tiny(algorithm, num_envs=1, total_frames=50,
+                                                                      frames_per_batch=25, eval_episodes=2))
     assert [h["frames"] for h in result.history] == [25, 50]
-    assert result.normalized_score is None and result.eval_return < 0
+    assert snap.params and snap.moved(result.parts)
+    assert result.normalized_score is None
+    assert marl_trl.evaluate(result.policy, env=env, episodes=2, seed=123)["mean"] == pytest.approx(
+        result.eval_return, abs=1e-5)
 
 
 def test_same_seed_same_history():
@@ -143,6 +167,27 @@ def test_evaluate_policy_and_checkpoint_agree(tmp_path):
 def run_cli(*args, **kw):
     return subprocess.run([sys.executable, "-m", "marl_trl", *args], capture_output=True, text=True, cwd=ROOT,
                           timeout=300, **kw)
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["train", "qmix", "--set", "lr=-1", "--no-progress"], "ValueConfig.lr must be a finite number > 0, got -1"),
+    (["train", "qmix", "--env", "nope"], "unknown env 'nope'; registered envs are"),
+    (["train", "qmix", "--set", "lrr=1"], "unknown config field(s) ['lrr']"),
+    (["eval", "CORRUPT"], "is truncated or corrupt"),
+])
+def test_cli_answers_a_mistake_with_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    from marl_trl.cli import main
+
+    corrupt = tmp_path / "bad.pt"
+    corrupt.write_bytes(b"not a checkpoint")
+    argv = [str(corrupt) if a == "CORRUPT" else a for a in argv]
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2
+    assert err.startswith("marl-trl: error: ") and message in err and "Traceback" not in err
+    with pytest.raises((ValueError, TypeError)):  # --debug shows the real exception instead
+        main(["--debug", *argv])
 
 
 def test_cli_lists_and_trains_and_evaluates(tmp_path):

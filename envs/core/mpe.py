@@ -54,7 +54,6 @@ from .base import BatchedCore, check_bool
 from .render import draw_circles
 
 # ------------------------------------------------------------------------------- physics constants (mpe2 World)
-DIM_P = 2  #: position dimensionality
 DIM_C = 2  #: communication channel size in simple_spread and simple_tag (all agents are silent there)
 DT = 0.1  #: simulation timestep
 DAMPING = 0.25  #: velocity damping per step

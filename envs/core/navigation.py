@@ -39,13 +39,6 @@ from .render import draw_circles
 MOVES = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
 
 
-def coverage_reward(agent_pos: np.ndarray, landmark_pos: np.ndarray) -> np.ndarray:
-    """``[B]`` team reward ``−Σ_l min_i ‖l − a_i‖`` from ``agent_pos [B, n, 2]`` and ``landmark_pos [B, m, 2]``."""
-    diff = landmark_pos[:, :, None, :] - agent_pos[:, None, :, :]  # [B, m, n, 2]
-    dist = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
-    return -dist.min(axis=2).sum(axis=1)
-
-
 class Navigation(BatchedCore):
     """Batched cooperative navigation core (see the module card).
 

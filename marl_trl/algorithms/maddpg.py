@@ -313,7 +313,7 @@ def _build_ddpg(env: EnvBase, cfg: DDPGConfig, default: str) -> AlgorithmParts:
             # LossModule.forward runs under its deterministic_sampling_mode (DETERMINISTIC by default), where the
             # Gumbel head returns the argmax, which has no gradient; the actor and target actions must be sampled
             loss.deterministic_sampling_mode = ExplorationType.RANDOM
-        # one loss per group on its own keys; per-agent reward and done flags (pitfalls 1 and 3)
+        # one loss per group on its own keys; per-agent reward and done flags at the reward's shape
         loss.set_keys(state_action_value=(g, "state_action_value"), reward=(g, "reward"), done=(g, "done"),
                       terminated=(g, "terminated"), priority=(g, "td_error"))
         loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)

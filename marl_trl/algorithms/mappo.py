@@ -31,7 +31,7 @@ Tensordict contract (group ``g``, ``n`` agents, ``A`` actions / action dims):
 Defaults follow the MAPPO paper's recommendations and its released MPE configuration (``marlbenchmark/on-policy``,
 ``train_mpe_spread.sh``): Adam at 7e-4, gamma 0.99, GAE lambda 0.95, clip 0.2, entropy 0.01, value loss weight 1
 with a Huber loss, value normalisation, gradient-norm clip 10, 64-unit tanh MLPs, policy head initialised at gain
-0.01, batches of 3,200 frames, 10 epochs over one minibatch per batch (suggestion 3: few epochs, no minibatch
+0.01, batches of 3,200 frames, 10 epochs over one minibatch per batch (the MAPPO paper's suggestion 3: few epochs, no minibatch
 splitting). These learn slowly on a 2-core CPU budget; ``benchmarks/train_actor_critic.py`` lists the overrides it
 uses on navigation (shorter horizon, smaller batches, several minibatches) and what each bought.
 
@@ -91,14 +91,14 @@ class PPOConfig(ConfigBase):
     lr: float = 7e-4  # Adam learning rate, actor and critic (MAPPO's MPE runs: 7e-4)
     gamma: float = 0.99  # discount (MAPPO: 0.99)
     gae_lambda: float = 0.95  # GAE lambda (MAPPO: 0.95)
-    clip_epsilon: float = 0.2  # PPO ratio clip (MAPPO: 0.2; suggestion 4: keep it at or below 0.2)
+    clip_epsilon: float = 0.2  # PPO ratio clip (MAPPO: 0.2; the paper's suggestion 4: keep it at or below 0.2)
     entropy_coeff: float = 0.01  # weight of the entropy bonus (MAPPO: 0.01)
     critic_coeff: float = 1.0  # weight of the value loss (MAPPO: 1)
     loss_critic_type: str = "smooth_l1"  # value loss: "smooth_l1" (Huber, as MAPPO), "l2" or "l1"
-    value_norm: bool = True  # PopArtValueNorm: the critic predicts normalised values (MAPPO suggestion 1)
+    value_norm: bool = True  # PopArtValueNorm: the critic predicts normalised values (the MAPPO paper's suggestion 1)
     clip_value: bool = True  # PPO-style value clipping with radius clip_epsilon, in normalised space (MAPPO: on)
     frames_per_batch: int = 3_200  # env frames per iteration (MAPPO's MPE runs: 128 envs x 25 steps)
-    num_epochs: int = 10  # PPO epochs over each batch (MAPPO: 10 on MPE; suggestion 3: 5-15)
+    num_epochs: int = 10  # PPO epochs over each batch (MAPPO: 10 on MPE; the paper's suggestion 3: 5-15)
     minibatch_size: int = 3_200  # frames per gradient step; = frames_per_batch is one minibatch (MAPPO)
     hidden_sizes: tuple[int, ...] = (64, 64)  # actor and critic hidden layers (MAPPO: 2 x 64)
     activation: str = "tanh"  # hidden activation: "tanh" (MAPPO's MPE runs), "relu" or "elu"
@@ -107,7 +107,7 @@ class PPOConfig(ConfigBase):
     policy_head_gain: float = 0.01  # scale of the actor's output layer at init: near-uniform first policy (MAPPO)
     max_grad_norm: float | None = 10.0  # clip the global gradient norm (MAPPO: 10); None disables clipping
     optimizer: str = "adam"  # "adam" or "rmsprop"
-    # MAPPO critic input: "agent_specific" (the MAPPO paper's agent-specific global state, suggestion 2: a shared
+    # MAPPO critic input: "agent_specific" (the MAPPO paper's agent-specific global state, its suggestion 2: a shared
     # per-agent net on the root state concatenated with the agent's own observation and id; navigation with
     # observe_agents, seed 0, 1.2M frames: 0.955 against 0.883 for "state" and 0.854 for "observations"), "state" (a
     # CentralNet on the root state alone, one head per agent) or "observations" (a CentralNet on every agent's
@@ -195,8 +195,8 @@ def _make_loss(env: EnvBase, group: str, cfg: PPOConfig, algorithm: str, actor) 
     loss = loss_cls(actor, _make_critic(env, group, cfg, centralised, value_norm), value_norm=value_norm,
                     clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, critic_coeff=cfg.critic_coeff,
                     loss_critic_type=cfg.loss_critic_type, clip_value=cfg.clip_value or None,
-                    normalize_advantage=True, normalize_advantage_exclude_dims=(-2,))  # per agent (pitfall 2)
-    # one loss per group, each on its own keys (pitfall 3); done/terminated at the reward's shape (pitfall 1) where
+                    normalize_advantage=True, normalize_advantage_exclude_dims=(-2,))  # per agent, not across agents
+    # one loss per group, each on its own keys; done/terminated at the reward's shape [*B, n, 1] where
     # the env has per-group flags, else the root ones, which MultiAgentGAE broadcasts to the agents (VmasEnv)
     done_keys = env.done_keys
     flags = {k: (group, k) if (group, k) in done_keys else k for k in ("done", "terminated")}

@@ -118,7 +118,7 @@ def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig) -> tuple[TensorDic
     obs_dim = env.full_observation_spec[group, "observation"].shape[-1]
     group_action_spec = env.full_action_spec_unbatched[group, "action"]  # Categorical, shape (n_agents,)
     n_agents = group_action_spec.shape[0]
-    agent_action_spec = group_action_spec[0]  # one agent's spec, shape (): QValueModule wants it (pitfall 9)
+    agent_action_spec = group_action_spec[0]  # one agent's spec, shape (): QValueModule wants the per-agent spec, not the group's
     n_actions = agent_action_spec.space.n
     mlp = MultiAgentMLP(obs_dim + (n_agents if cfg.agent_id else 0), n_actions, n_agents, centralized=False,
                         share_params=cfg.share_params, device=env.device, depth=len(cfg.hidden_sizes),
@@ -176,7 +176,7 @@ def build_iql(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
     policy, egreedy = make_q_policy(env, g, cfg)
     loss = DQNLoss(policy, action_space=env.full_action_spec_unbatched[g, "action"], delay_value=True,
                    loss_function=cfg.loss_function)
-    # done/terminated at the reward's shape [*B, n, 1], so each agent's target is its own (pitfall 1)
+    # done/terminated at the reward's shape [*B, n, 1], so each agent's target is its own
     loss.set_keys(action=(g, "action"), action_value=(g, "action_value"), value=(g, "chosen_action_value"),
                   reward=(g, "reward"), done=(g, "done"), terminated=(g, "terminated"))
     process_batch = Compose(_policy_intermediates(g), NStepReturns(cfg.n_steps, cfg.gamma, reward_key=(g, "reward")))
