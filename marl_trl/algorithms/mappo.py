@@ -31,9 +31,9 @@ Tensordict contract (group ``g``, ``n`` agents, ``A`` actions / action dims):
 Defaults follow the MAPPO paper's recommendations and its released MPE configuration (``marlbenchmark/on-policy``,
 ``train_mpe_spread.sh``): Adam at 7e-4, gamma 0.99, GAE lambda 0.95, clip 0.2, entropy 0.01, value loss weight 1
 with a Huber loss, value normalisation, gradient-norm clip 10, 64-unit tanh MLPs, policy head initialised at gain
-0.01, batches of 3,200 frames, 10 epochs over one minibatch per batch (the MAPPO paper's suggestion 3: few epochs, no minibatch
-splitting). These learn slowly on a 2-core CPU budget; ``benchmarks/train_actor_critic.py`` lists the overrides it
-uses on navigation (shorter horizon, smaller batches, several minibatches) and what each bought.
+0.01, batches of 3,200 frames, 10 epochs over one minibatch per batch (the MAPPO paper's suggestion 3: few epochs,
+no minibatch splitting). These learn slowly on a 2-core CPU budget; ``benchmarks/train_actor_critic.py`` lists the
+overrides it uses on navigation (shorter horizon, smaller batches, several minibatches) and what each bought.
 
 >>> import envs, torch
 >>> from marl_trl.algorithms import build

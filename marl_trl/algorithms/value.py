@@ -118,7 +118,7 @@ def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig) -> tuple[TensorDic
     obs_dim = env.full_observation_spec[group, "observation"].shape[-1]
     group_action_spec = env.full_action_spec_unbatched[group, "action"]  # Categorical, shape (n_agents,)
     n_agents = group_action_spec.shape[0]
-    agent_action_spec = group_action_spec[0]  # one agent's spec, shape (): QValueModule wants the per-agent spec, not the group's
+    agent_action_spec = group_action_spec[0]  # one agent's spec, shape (): QValueModule wants it, not the group's
     n_actions = agent_action_spec.space.n
     mlp = MultiAgentMLP(obs_dim + (n_agents if cfg.agent_id else 0), n_actions, n_agents, centralized=False,
                         share_params=cfg.share_params, device=env.device, depth=len(cfg.hidden_sizes),
