@@ -31,12 +31,12 @@ import torch
 from results_io import machine, save  # benchmarks/ is on sys.path
 
 import marl_trl
+from marl_trl.presets import RECIPES
 
 RESULTS = Path(__file__).resolve().parent / "results"
 EPISODE = 25  # both envs: 25-step episodes; one batch = one episode of every env
-#: MAPPO on navigation as benchmarks/train_actor_critic.py runs it (PPO_FAST there)
-PPO_FAST = dict(num_envs=96, frames_per_batch=2400, minibatch_size=800, lr=3e-3, gamma=0.9, gae_lambda=0.9,
-                clip_value=False)
+#: MAPPO on navigation as benchmarks/train_actor_critic.py runs it
+PPO_FAST = RECIPES["ppo_fast"]
 
 
 class Timers:

@@ -30,11 +30,11 @@ from results_io import machine, save  # benchmarks/ is on sys.path
 
 import marl_trl
 from marl_trl.evaluation import episode_returns
+from marl_trl.presets import RECIPES
 
 RESULTS = Path(__file__).resolve().parent / "results"
-#: MAPPO as benchmarks/train_actor_critic.py runs it (PPO_FAST there); num_envs only applies to our env
-PPO_FAST = dict(num_envs=96, frames_per_batch=2400, minibatch_size=800, lr=3e-3, gamma=0.9, gae_lambda=0.9,
-                clip_value=False)
+#: MAPPO as benchmarks/train_actor_critic.py runs it; num_envs only applies to our env
+PPO_FAST = RECIPES["ppo_fast"]
 EVAL_SEED = 123
 
 

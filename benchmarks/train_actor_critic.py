@@ -30,18 +30,13 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 import marl_trl
 from marl_trl.algorithms.groups import make_fixed_policy
 from marl_trl.evaluation import episode_returns
+from marl_trl.presets import RECIPES
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CURVES = RESULTS / "actor_critic_curves"
 
-#: MAPPO/IPPO on our 25-step particle envs. Navigation, seed 0, final greedy score at 240k frames: 6,000-frame
-#: batches in 1,000-frame minibatches at lr 1e-3 with the paper's gamma 0.99 / lambda 0.95 / value clipping 0.36;
-#: gamma = lambda = 0.9: 0.45; without value clipping: 0.47; 2,400-frame batches in 3 minibatches: 0.48; lr 3e-3: 0.51.
-PPO_FAST = dict(num_envs=96, frames_per_batch=2400, minibatch_size=800, lr=3e-3, gamma=0.9, gae_lambda=0.9,
-                clip_value=False)
-#: MADDPG: lr 1e-3 (0.01 saturates the actor), 30 updates of 1024 per 1,000 frames (10: 0.47 at 200k frames, 30: 0.56)
-DDPG_FAST = dict(num_envs=40, frames_per_batch=1000, updates_per_batch=30, lr=1e-3, buffer_size=200_000,
-                 sigma_anneal_frames=150_000)
+#: the measured recipes (marl_trl/presets.py says what each setting bought)
+PPO_FAST, DDPG_FAST = RECIPES["ppo_fast"], RECIPES["ddpg_fast"]
 #: independent learners on the one-shot prisoner's dilemma: separate networks, no agent id, one step per episode
 PD = dict(num_envs=500, frames_per_batch=500, minibatch_size=500, num_epochs=10, share_params=False, agent_id=False,
           lr=1e-3)

@@ -23,14 +23,13 @@ import torch
 from results_io import load_rows, save  # benchmarks/ is on sys.path
 
 import marl_trl
+from marl_trl.presets import RECIPES
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
 #: budget and overrides of every value-based run (frames chosen so a run stays under 5 minutes on 2 cores).
-#: Tuned on navigation (seed 0, 150-300k frames): gamma 0.9-0.97 with lr 1e-3, batch 512 and 128x128 agent nets beat
-#: the pymarl-like defaults (gamma 0.99, lr 5e-4, batch 128, 64x64: score 0.38-0.42 at 150-250k frames).
-NAV = dict(total_frames=200_000, num_envs=64, frames_per_batch=1024, gamma=0.97, lr=1e-3, batch_size=512,
-           hidden_sizes=(128, 128))
+#: the navigation recipe of marl_trl/presets.py (what each setting bought is written there)
+NAV = dict(total_frames=200_000, **RECIPES["value_navigation"])
 RUNS = {
     "qmix:navigation": ("qmix", "navigation", {}, NAV),
     "vdn:navigation": ("vdn", "navigation", {}, NAV),

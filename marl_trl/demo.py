@@ -8,10 +8,12 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from .presets import RECIPES
+
 #: frames and overrides of the demo run (also the CLI's default for ``train qmix --env navigation``); the overrides
 #: are the navigation settings of benchmarks/train_value_decomposition.py
 DEMO_FRAMES = 150_000
-DEMO_OVERRIDES: dict = dict(frames_per_batch=1024, gamma=0.97, lr=1e-3, batch_size=512, hidden_sizes=(128, 128))
+DEMO_OVERRIDES: dict = {k: v for k, v in RECIPES["value_navigation"].items() if k != "num_envs"}
 
 
 def rollout_table(num_envs: int = 1024, steps: int = 50) -> list[tuple[str, float]]:

@@ -21,6 +21,7 @@ from marl_trl.algorithms import (
     sum_losses,
 )
 from marl_trl.checkpoint import load_checkpoint
+from marl_trl.presets import RECIPES
 
 AC = ["iddpg", "ippo", "maddpg", "mappo"]
 ON_POLICY = {"mappo", "ippo"}
@@ -323,8 +324,7 @@ def test_nan_networks_never_overwrite_the_last_good_checkpoint(tmp_path):
 # ----------------------------------------------------------------------------------------------------- learning test
 #: tuned for a 2-core CPU (see benchmarks/train_actor_critic.py): 144k frames take about 25 s there. Measured final
 #: greedy normalized scores, seeds 0/1/2: 0.476 / 0.465 / 0.516 (random 0, oracle 1).
-NAV_FAST = dict(num_envs=96, frames_per_batch=2400, minibatch_size=800, lr=3e-3, gamma=0.9, gae_lambda=0.9,
-                clip_value=False)
+NAV_FAST = RECIPES["ppo_fast"]
 
 
 @pytest.mark.slow
