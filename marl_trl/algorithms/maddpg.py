@@ -69,9 +69,9 @@ from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModu
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from ..config import LOSS_FUNCTIONS, ConfigBase
-from ..models import AgentNet, CentralNet, GumbelSoftmaxAction, OneHotActions
+from ..models import CentralNet, GumbelSoftmaxAction, OneHotActions
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
-from .parts import AlgorithmParts, AlgorithmSpec, ScheduleGroup, UpdaterGroup, action_space_of
+from .parts import AlgorithmParts, AlgorithmSpec, ScheduleGroup, UpdaterGroup, action_space_of, agent_net
 
 __all__ = ["SPECS", "DDPGConfig", "GroupOUNoise", "JointDDPGLoss", "build_iddpg", "build_maddpg", "make_ddpg_actor"]
 
@@ -158,8 +158,7 @@ def make_ddpg_actor(env: EnvBase, group: str, cfg: DDPGConfig) -> TensorDictSequ
         raise ValueError(f"with discrete_actions='none', MADDPG/IDDPG handle continuous actions only, but group "
                          f"{group!r} has discrete actions; set discrete_actions='gumbel' (Gumbel-softmax relaxation).")
     n_out = spec.space.n if space == "discrete" else spec.shape[-1]
-    net = AgentNet(obs_dim, n_out, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
-                   hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
+    net = agent_net(cfg, env, obs_dim, n_out, n_agents)
     obs_key = (group, "observation")
     if space == "discrete":
         logits = TensorDictModule(net, in_keys=[obs_key], out_keys=[(group, "logits")])  # [*B, n, A]
@@ -182,8 +181,7 @@ def _make_critic(env: EnvBase, group: str, cfg: DDPGConfig, centralised: bool,
     act_key = _critic_action_key(env, group)
     act_dim = spec.space.n if act_key[1] == "action_onehot" else spec.shape[-1]
     if not centralised:
-        net = AgentNet(obs_dim + act_dim, 1, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
-                       hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
+        net = agent_net(cfg, env, obs_dim + act_dim, 1, n_agents)
         return TensorDictModule(net, in_keys=[(group, "observation"), act_key],
                                 out_keys=[(group, "state_action_value")])  # [*B, n, 1]
     if "state" in env.full_observation_spec.keys():

@@ -71,9 +71,9 @@ from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
 from ..config import LOSS_FUNCTIONS, ConfigBase
-from ..models import AgentNet, AgentStateNet, CentralNet, Denormalized
+from ..models import AgentStateNet, CentralNet, Denormalized
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
-from .parts import AlgorithmParts, AlgorithmSpec, action_space_of
+from .parts import AlgorithmParts, AlgorithmSpec, action_space_of, agent_net
 
 __all__ = ["SPECS", "ComputeAdvantages", "PPOConfig", "build_ippo", "build_mappo", "make_ppo_actor"]
 
@@ -146,8 +146,7 @@ def make_ppo_actor(env: EnvBase, group: str, cfg: PPOConfig) -> ProbabilisticAct
     n_agents = spec.shape[0]
     continuous = action_space_of(spec) == "continuous"
     n_out = 2 * spec.shape[-1] if continuous else spec.space.n
-    net = AgentNet(obs_dim, n_out, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
-                   hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
+    net = agent_net(cfg, env, obs_dim, n_out, n_agents)
     net.scale_last_layer(cfg.policy_head_gain)
     obs_key = (group, "observation")
     if continuous:
@@ -168,14 +167,11 @@ def _make_critic(env: EnvBase, group: str, cfg: PPOConfig, centralised: bool, va
     n_agents = len(env.group_map[group])
     if not centralised:
         in_keys = [(group, "observation")]
-        net = AgentNet(obs_dim, 1, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
-                       hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
+        net = agent_net(cfg, env, obs_dim, 1, n_agents)
     elif cfg.critic_input == "agent_specific" and "state" in env.full_observation_spec.keys():
         state_dim = env.full_observation_spec_unbatched["state"].shape[-1]
         in_keys = [(group, "observation"), "state"]
-        net = AgentStateNet(AgentNet(obs_dim + state_dim, 1, n_agents, agent_id=cfg.agent_id,
-                                     share_params=cfg.share_params, hidden_sizes=cfg.hidden_sizes,
-                                     activation_class=cfg.activation_class, device=env.device))
+        net = AgentStateNet(agent_net(cfg, env, obs_dim + state_dim, 1, n_agents))
     else:
         if "state" in env.full_observation_spec.keys() and cfg.critic_input == "state":
             in_keys, in_dim, per_agent = ["state"], env.full_observation_spec_unbatched["state"].shape[-1], False

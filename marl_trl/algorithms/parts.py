@@ -21,9 +21,10 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import LossModule
 
 from ..config import OPTIMIZERS
+from ..models import AgentNet
 
-__all__ = ["AlgorithmParts", "AlgorithmSpec", "ScheduleGroup", "UpdaterGroup", "action_space_of", "identity",
-           "make_optimizer", "sum_losses"]
+__all__ = ["AlgorithmParts", "AlgorithmSpec", "ScheduleGroup", "UpdaterGroup", "action_space_of", "agent_net",
+           "identity", "make_optimizer", "sum_losses"]
 
 
 def identity(tensordict: TensorDictBase) -> TensorDictBase:
@@ -190,3 +191,10 @@ class UpdaterGroup:
     def step(self) -> None:
         for updater in self.updaters:
             updater.step()
+
+
+def agent_net(cfg: Any, env: EnvBase, in_features: int, n_outputs: int, n_agents: int) -> AgentNet:
+    """The per-agent :class:`~marl_trl.models.AgentNet` of a config's network fields (``agent_id``,
+    ``share_params``, ``hidden_sizes``, ``activation``) on ``env``'s device: every actor and per-agent critic."""
+    return AgentNet(in_features, n_outputs, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
+                    hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
