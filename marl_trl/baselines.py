@@ -26,7 +26,7 @@ import itertools
 
 import numpy as np
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs import EnvBase
 
@@ -37,6 +37,7 @@ from envs.core.mpe import DISCRETE_MOVES as MPE_MOVES
 from envs.core.navigation import MOVES as NAV_MOVES
 
 from .episodes import episode_returns, normalized
+from .models import RandomActions
 
 __all__ = ["ORACLE_ENVS", "baseline_returns", "make_policy", "normalized_score"]
 
@@ -130,27 +131,6 @@ class _SpreadOracle(nn.Module):
         return torch.from_numpy(act.reshape(*lead, self.n))
 
 
-class _RandomActions(nn.Module):
-    """Uniform actions from the env's action specs; the batch shape comes from each group's observation."""
-
-    def __init__(self, env: EnvBase, groups: list[str], seed: int | None) -> None:
-        super().__init__()
-        self.specs = [env.full_action_spec_unbatched[g, "action"] for g in groups]
-        self.gen = torch.Generator().manual_seed(0 if seed is None else seed)
-
-    def forward(self, *observations: torch.Tensor):
-        out = []
-        for spec, obs in zip(self.specs, observations):
-            lead = obs.shape[:-2]
-            if hasattr(spec, "n") and spec.dtype == torch.int64:
-                a = torch.randint(0, spec.n, (*lead, *spec.shape), generator=self.gen)
-            else:
-                u = torch.rand((*lead, *spec.shape), generator=self.gen)
-                a = spec.space.low + u * (spec.space.high - spec.space.low)
-            out.append(a.to(obs.device))
-        return tuple(out) if len(out) > 1 else out[0]
-
-
 def _core(env: EnvBase):
     core = getattr(env, "core", None)
     if core is None:
@@ -166,10 +146,11 @@ def make_policy(kind: str, env: EnvBase, seed: int | None = 0) -> TensorDictModu
     The random policy reads each group's observation (for the batch shape) and writes ``(group, "action")``;
     the oracle reads the root ``"state"`` and writes ``("agents", "action")``.
     """
-    if kind == "random":
-        groups = [k[0] for k in env.action_keys]
-        return TensorDictModule(_RandomActions(env, groups, seed), in_keys=[(g, "observation") for g in groups],
-                                out_keys=list(env.action_keys))
+    if kind == "random":  # one generator, drawn group by group in the env's order
+        gen = torch.Generator().manual_seed(0 if seed is None else seed)
+        modules = [TensorDictModule(RandomActions(env.full_action_spec_unbatched[key], gen),
+                                    in_keys=[(key[0], "observation")], out_keys=[key]) for key in env.action_keys]
+        return modules[0] if len(modules) == 1 else TensorDictSequential(*modules)
     if kind == "oracle":
         core = _core(env)
         name = getattr(core, "name", None)

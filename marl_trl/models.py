@@ -206,18 +206,32 @@ class GumbelSoftmaxAction(nn.Module):
 
 
 class RandomActions(nn.Module):
-    """Uniform random actions of one group's action spec, drawn from torch's global RNG (so runs stay seeded).
+    """Uniform random actions of one group's action spec, drawn from ``generator`` (a ``torch.Generator``, e.g.
+    shared by several groups' modules) or, when it is ``None``, from torch's global RNG (so runs stay seeded).
 
     ``obs [*B, n_agents, obs_dim] -> action [*B, *spec.shape]``: the observation only gives the batch shape.
 
     >>> from torchrl.data import Categorical
     >>> RandomActions(Categorical(5, shape=(3,)))(torch.zeros(2, 3, 4)).shape
     torch.Size([2, 3])
+    >>> gen = torch.Generator().manual_seed(0)
+    >>> RandomActions(Categorical(5, shape=(3,)), gen)(torch.zeros(1, 3, 4)).tolist()
+    [[4, 4, 3]]
     """
 
-    def __init__(self, spec: TensorSpec) -> None:
+    def __init__(self, spec: TensorSpec, generator: torch.Generator | None = None) -> None:
         super().__init__()
         self.spec = spec.clone()
+        self.generator = generator
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.spec.rand(obs.shape[:-2]).to(obs.device)
+        lead = obs.shape[:-2]
+        if self.generator is None:
+            return self.spec.rand(lead).to(obs.device)
+        spec = self.spec
+        if hasattr(spec, "n") and spec.dtype == torch.int64:
+            a = torch.randint(0, spec.n, (*lead, *spec.shape), generator=self.generator)
+        else:
+            u = torch.rand((*lead, *spec.shape), generator=self.generator)
+            a = spec.space.low + u * (spec.space.high - spec.space.low)
+        return a.to(obs.device)
