@@ -221,14 +221,15 @@ class RandomActions(nn.Module):
 
     def __init__(self, spec: TensorSpec, generator: torch.Generator | None = None) -> None:
         super().__init__()
-        self.spec = spec.clone()
+        # not ``spec``: TensorDictModule forwards attribute lookups to its module, and collectors read ``.spec``
+        self.action_spec = spec.clone()
         self.generator = generator
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         lead = obs.shape[:-2]
         if self.generator is None:
-            return self.spec.rand(lead).to(obs.device)
-        spec = self.spec
+            return self.action_spec.rand(lead).to(obs.device)
+        spec = self.action_spec
         if hasattr(spec, "n") and spec.dtype == torch.int64:
             a = torch.randint(0, spec.n, (*lead, *spec.shape), generator=self.generator)
         else:
