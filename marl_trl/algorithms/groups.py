@@ -1,5 +1,8 @@
 """Per-group plans and fixed policies: which algorithm (or fixed policy) each agent group of an env runs.
 
+A *plan* is what a config stores in its ``group_algorithms`` field (one concept, that one field name in configs and
+checkpoints, "plan" in code).
+
 A plan maps group names to a learning algorithm of one family, ``"random"`` (uniform actions), or a TorchRL policy
 module (a scripted policy, or one loaded from a checkpoint: :mod:`marl_trl.algorithms.registry` turns a checkpoint
 path into its policy module before any builder runs, so nothing here needs the trainer or the file format).
