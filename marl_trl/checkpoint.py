@@ -25,6 +25,8 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
+from .environments import group_map
+
 __all__ = ["FORMAT", "POLICY_PLACEHOLDER", "VERSION", "RunState", "checkpointable_plan", "config_dict", "env_signature",
            "load_checkpoint", "load_losses", "save_checkpoint"]
 
@@ -43,7 +45,7 @@ def env_signature(env: EnvBase) -> dict:
     """
     sig: dict = {}
     obs_spec, act_spec = env.full_observation_spec_unbatched, env.full_action_spec_unbatched
-    for g, agents in env.group_map.items():
+    for g, agents in group_map(env).items():
         a = act_spec[g, "action"]
         kind = f"{type(a).__name__}({a.space.n})" if hasattr(a.space, "n") else f"{type(a).__name__}{list(a.shape[1:])}"
         sig[g] = [len(agents), int(obs_spec[g, "observation"].shape[-1]), kind]

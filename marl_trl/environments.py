@@ -12,14 +12,17 @@ import importlib
 import pkgutil
 import re
 import warnings
+from collections.abc import Mapping
 from types import ModuleType
 
 from torchrl.envs import EnvBase, PettingZooWrapper
+from torchrl.envs.batched_envs import BatchedEnvBase
 
 import envs as _envs
 from envs.torchrl_env import MultiAgentCoreEnv
 
-__all__ = ["MultiAgentCoreEnv", "default_group_map", "list_envs", "make_env", "mpe2_module", "wrap_pettingzoo"]
+__all__ = ["MultiAgentCoreEnv", "default_group_map", "group_map", "list_envs", "make_env", "mpe2_module",
+           "wrap_pettingzoo"]
 
 
 def list_envs() -> list[str]:
@@ -122,3 +125,30 @@ def mpe2_module(name: str) -> ModuleType:
     if name not in versions:
         raise ValueError(f"mpe2 {getattr(mpe2, '__version__', '?')} has no env {name!r}; it has {sorted(versions)}.")
     return importlib.import_module(f"mpe2.{name}_v{max(versions[name])}")
+
+
+def group_map(env: EnvBase) -> dict[str, list[str]]:
+    """``{group: agent names}`` of any TorchRL multi-agent env.
+
+    Plain, transformed, VMAS and PettingZoo envs carry their own ``group_map``. A ``SerialEnv``/``ParallelEnv``
+    answers with one map per worker (and only once started), so for those, and for envs without one, the map is
+    read off the action spec: one group per nested ``(group, "action")`` key, its agent count the first
+    dimension after the batch, agents named ``<group>_<i>``.
+
+    >>> import functools
+    >>> from torchrl.envs import SerialEnv
+    >>> group_map(SerialEnv(2, functools.partial(make_env, "two_step", num_envs=3)))
+    {'agents': ['agents_0', 'agents_1']}
+    """
+    own = None if isinstance(env, BatchedEnvBase) else getattr(env, "group_map", None)
+    if isinstance(own, Mapping) and own:
+        return {g: list(agents) for g, agents in own.items()}
+    out = {}
+    for key in env.action_keys:
+        if isinstance(key, tuple) and len(key) == 2 and key[1] == "action":
+            n = env.full_action_spec[key].shape[len(env.batch_size)]
+            out[key[0]] = [f"{key[0]}_{i}" for i in range(n)]
+    if not out:
+        raise ValueError(f"{type(env).__name__} has no multi-agent action entries (group, 'action'); its action keys "
+                         f"are {env.action_keys}. Wrap single-agent envs elsewhere; marl-trl trains agent groups.")
+    return out

@@ -28,7 +28,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.data.postprocs import MultiStep
 from torchrl.envs.transforms import Transform
 
-__all__ = ["NStepReturns", "TeamReward"]
+__all__ = ["GroupDoneFlags", "NStepReturns", "TeamReward"]
 
 _REDUCTIONS = ("mean", "sum")
 
@@ -90,6 +90,44 @@ class TeamReward(Transform):
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(group={self.group!r}, reduction={self.reduction!r}, "
                 f"out_key={self.out_keys[0]!r})")
+
+
+class GroupDoneFlags(Transform):
+    """Per-group done flags from the root ones, for envs that only report the root (VMAS, LBForaging, ...).
+
+    For each group ``g`` and each of ``"done"``, ``"terminated"``, ``"truncated"`` that the data has at the root
+    (``[*B, 1]``) but not as ``(g, key)``, writes ``(g, key)`` as the root flag expanded to ``[*B, n_agents, 1]``, the
+    shape of the group's reward, which per-agent losses (``DQNLoss``, ``DDPGLoss``) read. Like :class:`TeamReward`,
+    called on collected data it works on ``"next"``.
+
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> td = TensorDict({("next", "done"): torch.tensor([[True], [False]]),
+    ...                  ("next", "agents", "reward"): torch.zeros(2, 3, 1)}, batch_size=[2])
+    >>> GroupDoneFlags(["agents"])(td)["next", "agents", "done"].shape
+    torch.Size([2, 3, 1])
+    """
+
+    KEYS = ("done", "terminated", "truncated")
+
+    def __init__(self, groups) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+        self.groups = list(groups)
+
+    def _call(self, td: TensorDictBase) -> TensorDictBase:
+        for g in self.groups:
+            group_td = td.get(g)
+            n = group_td.shape[-1] if group_td.batch_dims > td.batch_dims else group_td.get("reward").shape[-2]
+            for key in self.KEYS:
+                root = td.get(key, None)
+                if root is not None and (g, key) not in td.keys(True):
+                    td.set((g, key), root.unsqueeze(-2).expand(*root.shape[:-1], n, root.shape[-1]))
+        return td
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        target = tensordict.get("next") if "next" in tensordict.keys() else tensordict
+        self._call(target)
+        return tensordict
 
 
 class NStepReturns(Transform):

@@ -60,7 +60,9 @@ def test_value_algorithms_are_registered():
     for name in VALUE_ALGORITHMS:
         spec = ALGORITHMS[name]
         assert spec.action_spaces == {"discrete"} and not spec.on_policy and not spec.multi_group
-    assert ALGORITHMS["qmix"].needs_state and not ALGORITHMS["vdn"].needs_state
+    qmix_needs = ALGORITHMS["qmix"].needs_state
+    assert qmix_needs(ValueConfig(mixer_input="state")) and not qmix_needs(ValueConfig()) and not ALGORITHMS[
+        "vdn"].needs_state
 
 
 # ----------------------------------------------------------------------------------------------------------- losses
@@ -241,12 +243,17 @@ def test_several_groups_are_refused(name):
         check_compatible(name, env)
 
 
-def test_qmix_needs_a_global_state_vdn_and_iql_do_not():
+def test_qmix_without_a_state_mixes_on_the_joint_observations_unless_told_to_read_the_state(caplog):
     env = TransformedEnv(nav(), ExcludeTransform("state"))
-    stateless = sorted(n for n, s in ALGORITHMS.items() if "discrete" in s.action_spaces and not s.needs_state)
-    assert {"iql", "vdn"} <= set(stateless)
-    with pytest.raises(ValueError, match=rf"'state'.*{re.escape(str(stateless))}"):
-        check_compatible("qmix", env)
+    with caplog.at_level("INFO", logger="marl_trl.algorithms.value"):
+        parts = build("qmix", env, **TINY)
+    assert parts.loss.mixer_network.in_keys == [("agents", "chosen_action_value"), ("agents", "observation")]
+    assert any("no root 'state'" in r.getMessage() for r in caplog.records)
+    assert build("qmix", nav(), **TINY).loss.mixer_network.in_keys[-1] == "state"  # auto: the state where there is one
+    assert build("qmix", nav(), mixer_input="observations", **TINY).loss.mixer_network.in_keys[-1] == (
+        "agents", "observation")
+    with pytest.raises(ValueError, match=r"told to condition on a global 'state'.*mixer_input='observations'"):
+        build("qmix", env, mixer_input="state", **TINY)
     check_compatible("vdn", env)
     check_compatible("iql", env)
 

@@ -17,6 +17,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequ
 from torchrl.envs import EnvBase
 
 from ..checkpoint import POLICY_PLACEHOLDER, checkpointable_plan
+from ..environments import group_map
 from ..models import RandomActions
 
 __all__ = ["FIXED_POLICIES", "POLICY_PLACEHOLDER", "PlanEntry", "check_group_algorithms", "checkpointable_plan",
@@ -46,7 +47,7 @@ def group_plan(env: EnvBase, cfg: Any, default: str) -> dict[str, str]:
     """``{group: algorithm or fixed policy}`` for every group of ``env`` (in env order): ``cfg.group_algorithms`` where
     it names the group, else ``default``."""
     given = dict(getattr(cfg, "group_algorithms", None) or {})
-    return {g: given.get(g, default) for g in env.group_map}
+    return {g: given.get(g, default) for g in group_map(env)}
 
 
 def check_group_algorithms(cfg, family: tuple[str, ...]) -> None:

@@ -63,13 +63,14 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import EnvBase
-from torchrl.envs.transforms import ExcludeTransform, InitTracker
+from torchrl.envs.transforms import Compose, ExcludeTransform, InitTracker
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from ..config import LOSS_FUNCTIONS, ConfigBase
 from ..models import CentralNet, GumbelSoftmaxAction, OneHotActions
+from ..transforms import GroupDoneFlags
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
 from .parts import AlgorithmParts, AlgorithmSpec, ScheduleGroup, UpdaterGroup, action_space_of, agent_net
 
@@ -324,8 +325,10 @@ def _build_ddpg(env: EnvBase, cfg: DDPGConfig, default: str) -> AlgorithmParts:
         loss=losses, policy=TensorDictSequential(*greedy), exploration_policy=TensorDictSequential(*exploring),
         target_updater=UpdaterGroup(SoftUpdate(loss, tau=cfg.tau) for loss in losses.values()),
         exploration_module=ScheduleGroup(noises) if noises else None, on_policy=False,
-        # the actor's pre-activation outputs are recomputed by the loss; storing them would only fill the buffer
-        process_batch=ExcludeTransform(*dict.fromkeys(drop)), loss_keys=("loss_actor", "loss_value"),
+        # per-agent done flags where the env has root ones only (VMAS, LBForaging); the actor's pre-activation
+        # outputs are recomputed by the loss, storing them would only fill the buffer
+        process_batch=Compose(GroupDoneFlags(plan), ExcludeTransform(*dict.fromkeys(drop))),
+        loss_keys=("loss_actor", "loss_value"),
         env_transform=InitTracker() if any(isinstance(m, OrnsteinUhlenbeckProcessModule) for m in noises) else None)
 
 

@@ -71,6 +71,7 @@ from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
 from ..config import LOSS_FUNCTIONS, ConfigBase
+from ..environments import group_map
 from ..models import AgentStateNet, CentralNet, Denormalized
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
 from .parts import AlgorithmParts, AlgorithmSpec, action_space_of, agent_net
@@ -164,7 +165,7 @@ def make_ppo_actor(env: EnvBase, group: str, cfg: PPOConfig) -> ProbabilisticAct
 
 def _make_critic(env: EnvBase, group: str, cfg: PPOConfig, centralised: bool, value_norm) -> TensorDictModule:
     obs_dim = env.full_observation_spec_unbatched[group, "observation"].shape[-1]
-    n_agents = len(env.group_map[group])
+    n_agents = len(group_map(env)[group])
     if not centralised:
         in_keys = [(group, "observation")]
         net = agent_net(cfg, env, obs_dim, 1, n_agents)

@@ -129,7 +129,8 @@ class AlgorithmSpec:
         action_spaces: the action spaces it handles, e.g. ``{"discrete"}`` (names from :func:`action_space_of`).
         multi_group: whether it can train an env with several agent groups.
         on_policy: whether it learns only from data of the current policy.
-        needs_state: whether it reads the env's global ``"state"`` at the root (e.g. QMIX's mixer).
+        needs_state: whether it reads the env's global ``"state"`` at the root, or ``config -> bool`` when a config
+            field decides (QMIX's ``mixer_input``).
         needs_root_done: whether its loss reads root ``"done"``/``"terminated"`` (team-value losses).
         description: one line for ``--help`` listings.
         config_spaces: ``config -> (action spaces, why)`` where a config field narrows ``action_spaces``.
@@ -141,7 +142,7 @@ class AlgorithmSpec:
     action_spaces: frozenset[str] = field(default_factory=lambda: frozenset({"discrete"}))
     multi_group: bool = False
     on_policy: bool = False
-    needs_state: bool = False
+    needs_state: bool | Callable[[Any], bool] = False
     needs_root_done: bool = False
     description: str = ""
     config_spaces: Callable[[Any], tuple[frozenset[str], str]] | None = None

@@ -22,6 +22,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from ..checkpoint import env_signature, load_checkpoint, load_losses
+from ..environments import group_map
 from . import maddpg, mappo, value
 from .groups import FIXED_POLICIES, PlanEntry, checkpointable_plan, group_module, is_fixed
 from .parts import AlgorithmParts, AlgorithmSpec, action_space_of
@@ -76,6 +77,11 @@ def default_config(name: str, **overrides) -> Any:
     return spec.config_cls(**overrides)
 
 
+def _needs_state(spec: AlgorithmSpec, config: Any | None) -> bool:
+    need = spec.needs_state
+    return bool(need(config if isinstance(config, spec.config_cls) else None) if callable(need) else need)
+
+
 def _fitting(space: str, multi_group: bool) -> list[str]:
     return [n for n, s in sorted(ALGORITHMS.items()) if space in s.action_spaces and (s.multi_group or not multi_group)]
 
@@ -95,7 +101,7 @@ def check_compatible(name: str, env: EnvBase, group_algorithms: Mapping[str, Pla
     name the group, the space and the registered algorithms that would fit.
     """
     spec = get_spec(name)
-    groups = list(env.group_map)
+    groups = list(group_map(env))
     multi = len(groups) > 1
     if multi and not spec.multi_group:
         raise ValueError(f"{spec.name} trains a single agent group, but this env has {len(groups)} groups {groups}; "
@@ -128,11 +134,12 @@ def check_compatible(name: str, env: EnvBase, group_algorithms: Mapping[str, Pla
         if (g, "reward") not in env.full_reward_spec.keys(True, True):
             raise ValueError(f"{spec.name} needs a per-agent reward ({g!r}, 'reward'); the env's reward keys are "
                              f"{env.reward_keys}.")
-    if spec.needs_state and "state" not in env.full_observation_spec.keys():
+    if _needs_state(spec, config) and "state" not in env.full_observation_spec.keys():
         fits = [n for n in _fitting(action_space_of(action_spec[groups[0], "action"]), multi)
-                if not ALGORITHMS[n].needs_state]
-        raise ValueError(f"{spec.name} mixes agent values conditioned on a global 'state' at the root of the "
-                         f"observation spec, which this env lacks; algorithms without that need: {fits}.")
+                if not _needs_state(ALGORITHMS[n], None)]
+        raise ValueError(f"{spec.name} was told to condition on a global 'state' at the root of the observation "
+                         f"spec, which this env lacks; set mixer_input='observations' (or 'auto'), or use one of "
+                         f"{fits}.")
     if spec.needs_root_done:
         done_keys = env.full_done_spec.keys()
         missing = [k for k in ("done", "terminated") if k not in done_keys]

@@ -40,6 +40,7 @@ References:
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 from tensordict.nn import TensorDictModule, TensorDictSequential
@@ -52,9 +53,14 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
 from torchrl.objectives.multiagent import QMixerLoss
 
 from ..config import LOSS_FUNCTIONS, ConfigBase
+from ..environments import group_map
 from ..models import AgentIdEncoder
-from ..transforms import NStepReturns, TeamReward
+from ..transforms import GroupDoneFlags, NStepReturns, TeamReward
 from .parts import AlgorithmParts, AlgorithmSpec
+
+log = logging.getLogger(__name__)
+
+MIXER_INPUTS = ("auto", "state", "observations")
 
 __all__ = ["SPECS", "ValueConfig", "build_iql", "build_qmix", "build_vdn", "make_q_policy", "make_target_updater"]
 
@@ -87,6 +93,10 @@ class ValueConfig(ConfigBase):
     mixing_embed_dim: int = 32  # QMIX only: width of the hypernetwork-generated mixing layer
     loss_function: str = "l2"  # TD-error loss: "l2", "l1" or "smooth_l1"
     n_steps: int = 1  # TD target over n steps (TorchRL's MultiStep on collected batches); 1 is TD(0)
+    # QMIX only: what the mixer's hypernetworks read: "state" (the root "state"), "observations" (every agent's
+    # observation of the group, as TorchRL's QMIX example and BenchMARL do without a state) or "auto" (the state
+    # where the env has one, else the observations, said once in the log)
+    mixer_input: str = "auto"
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first field whose value makes no sense."""
@@ -101,6 +111,7 @@ class ValueConfig(ConfigBase):
             raise self.bad("target_update", "a float in (0, 1) (soft update tau) or an int >= 1 (hard update period)")
         self.check_networks(empty_ok=True)
         self.check_choice("loss_function", LOSS_FUNCTIONS)
+        self.check_choice("mixer_input", MIXER_INPUTS)
 
 
 def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig) -> tuple[TensorDictSequential, EGreedyModule]:
@@ -146,7 +157,7 @@ def make_target_updater(loss, cfg: ValueConfig) -> SoftUpdate | HardUpdate:
 
 
 def _only_group(env: EnvBase) -> str:
-    (group,) = env.group_map  # check_compatible has refused multi-group envs
+    (group,) = group_map(env)  # check_compatible has refused multi-group envs
     return group
 
 
@@ -179,7 +190,9 @@ def build_iql(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
     # done/terminated at the reward's shape [*B, n, 1], so each agent's target is its own
     loss.set_keys(action=(g, "action"), action_value=(g, "action_value"), value=(g, "chosen_action_value"),
                   reward=(g, "reward"), done=(g, "done"), terminated=(g, "terminated"))
-    process_batch = Compose(_policy_intermediates(g), NStepReturns(cfg.n_steps, cfg.gamma, reward_key=(g, "reward")))
+    # per-agent done flags where the env has root ones only (VMAS, LBForaging)
+    process_batch = Compose(GroupDoneFlags([g]), _policy_intermediates(g),
+                            NStepReturns(cfg.n_steps, cfg.gamma, reward_key=(g, "reward")))
     return _parts(loss, policy, egreedy, cfg, process_batch)
 
 
@@ -206,12 +219,13 @@ def build_vdn(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
     'VDNMixer'
     """
     g = _only_group(env)
-    n_agents = len(env.group_map[g])
+    n_agents = len(group_map(env)[g])
     return _build_mixed(env, cfg, VDNMixer(n_agents=n_agents, device=env.device), [(g, "chosen_action_value")])
 
 
 def build_qmix(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
-    """QMIX: ``QMixerLoss`` with a ``QMixer`` conditioned on the root ``"state"``, on the agent-mean team reward.
+    """QMIX: ``QMixerLoss`` with a ``QMixer`` conditioned on the root ``"state"`` (or, without one, the agents' joint
+    observations: ``ValueConfig.mixer_input``), on the agent-mean team reward.
 
     >>> import envs
     >>> parts = build_qmix(envs.make_env("navigation", num_envs=2, seed=0), ValueConfig(mixing_embed_dim=8))
@@ -219,11 +233,28 @@ def build_qmix(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
     (8, [('agents', 'chosen_action_value'), 'state'])
     """
     g = _only_group(env)
-    n_agents = len(env.group_map[g])
-    state_shape = env.full_observation_spec["state"].shape[len(env.batch_size):]
+    n_agents = len(group_map(env)[g])
+    key = mixer_key(env, g, cfg)
+    if key != "state":
+        log.info("qmix: this env has no root 'state'; the mixer reads the agents' joint observations %s "
+                 "(mixer_input='observations')", key)
+    state_shape = env.full_observation_spec[key].shape[len(env.batch_size):]
     mixer = QMixer(state_shape=state_shape, mixing_embed_dim=cfg.mixing_embed_dim, n_agents=n_agents,
                    device=env.device)
-    return _build_mixed(env, cfg, mixer, [(g, "chosen_action_value"), "state"])
+    return _build_mixed(env, cfg, mixer, [(g, "chosen_action_value"), key])
+
+
+def mixer_key(env: EnvBase, group: str, cfg: ValueConfig):
+    """What the QMIX mixer reads: ``"state"`` or ``(group, "observation")`` (see ``ValueConfig.mixer_input``)."""
+    has_state = "state" in env.full_observation_spec.keys()
+    if cfg.mixer_input == "state" or (cfg.mixer_input == "auto" and has_state):
+        return "state"
+    return (group, "observation")
+
+
+def _needs_state(cfg: ValueConfig | None) -> bool:
+    """QMIX needs a root state only when told to read it (``mixer_input="state"``)."""
+    return cfg is not None and cfg.mixer_input == "state"
 
 
 #: this family's registry entries (read by :mod:`marl_trl.algorithms.registry`).
@@ -233,6 +264,6 @@ SPECS = (
     AlgorithmSpec(name="vdn", config_cls=ValueConfig, builder=build_vdn, action_spaces=frozenset({"discrete"}),
                   needs_root_done=True, description="value decomposition networks (QMixerLoss + VDNMixer)"),
     AlgorithmSpec(name="qmix", config_cls=ValueConfig, builder=build_qmix, action_spaces=frozenset({"discrete"}),
-                  needs_state=True, needs_root_done=True,
-                  description="QMIX (QMixerLoss + state-conditioned QMixer)"),
+                  needs_state=_needs_state, needs_root_done=True,
+                  description="QMIX (QMixerLoss + QMixer on the state, or the joint observations without one)"),
 )
