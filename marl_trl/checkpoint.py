@@ -24,6 +24,7 @@ from typing import Any
 import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
+from torchrl.envs.batched_envs import BatchedEnvBase
 
 from .environments import group_map
 
@@ -129,6 +130,14 @@ def load_losses(parts, ckpt: dict, path="checkpoint") -> None:
                              f"{problem}.")
 
 
+def _env_method(env: EnvBase, name: str):
+    """``env.<name>`` where the env has it, else ``None``. A ``SerialEnv``/``ParallelEnv`` forwards attribute lookups
+    to its workers (one result each, and only while started), so its workers' generators are not checkpointed."""
+    if isinstance(env, BatchedEnvBase):
+        return None
+    return getattr(env, name, None)
+
+
 @dataclasses.dataclass
 class RunState:
     """A training run between two iterations: what it trains, on what, and how far it got.
@@ -166,7 +175,7 @@ class RunState:
     def state_dict(self) -> dict:
         """The checkpoint of this run (plain values and tensors only)."""
         parts = self.parts
-        rng_state = getattr(self.env, "rng_state", None)
+        rng_state = _env_method(self.env, "rng_state")
         state = {
             "algorithm": self.algorithm,
             "config": config_dict(self.config),
@@ -206,7 +215,7 @@ class RunState:
         if ckpt.get("target_counter") is not None and hasattr(parts.target_updater, "counter"):
             parts.target_updater.counter = ckpt["target_counter"]
         torch.set_rng_state(ckpt["torch_rng"])
-        set_rng_state = getattr(self.env, "set_rng_state", None)
+        set_rng_state = _env_method(self.env, "set_rng_state")
         if ckpt.get("env_rng") is not None and callable(set_rng_state):
             set_rng_state(ckpt["env_rng"])
         if self.buffer is not None and "buffer" in ckpt:

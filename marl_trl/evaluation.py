@@ -11,6 +11,7 @@ import os
 
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
+from torchrl.envs.batched_envs import BatchedEnvBase
 
 from . import baselines
 from .algorithms.registry import policy_from_checkpoint
@@ -57,7 +58,7 @@ def evaluate(policy_or_checkpoint: TensorDictModuleBase | str | os.PathLike, env
         env_name = env
         env = make_env(env, num_envs=episodes, seed=seed, **env_kwargs)
     else:
-        env_name = getattr(getattr(env, "core", None), "name", None)
+        env_name = None if isinstance(env, BatchedEnvBase) else getattr(getattr(env, "core", None), "name", None)
     out = evaluate_policy(policy, env, episodes, seed)
     out["normalized_score"] = baselines.normalized_score(env_name, out["mean"], **env_kwargs)
     return out

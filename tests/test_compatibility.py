@@ -1,0 +1,102 @@
+"""The compatibility matrix: every registered algorithm × TorchRL multi-agent envs no one here wrote (VMAS,
+PettingZoo through ``wrap_pettingzoo``, ``LBForagingEnv`` batched by ``SerialEnv``/``ParallelEnv``) and ours (plain,
+continuous, transformed, batched). Each cell either trains two iterations, checkpoints, resumes for a third and
+evaluates, or is refused by :func:`marl_trl.algorithms.check_compatible` *before* anything is built, with a
+``ValueError`` that names the property that does not fit and the algorithms that would. No cell may fail inside
+TorchRL. ``benchmarks/compatibility_matrix.py`` prints the same matrix for the README.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import warnings
+
+import pytest
+from torchrl.envs import ParallelEnv, SerialEnv, StepCounter, TransformedEnv, VmasEnv
+
+import marl_trl
+from marl_trl.algorithms import check_compatible, default_config
+
+
+def _lbf():
+    from torchrl.envs import LBForagingEnv
+
+    return LBForagingEnv("Foraging-8x8-2p-2f-coop-v3")
+
+
+def _ours(name: str, num_envs: int = 4, **kwargs):
+    return marl_trl.make_env(name, num_envs=num_envs, seed=0, **kwargs)
+
+
+#: env label -> zero-argument factory (a fresh env per cell)
+ENVS = {
+    **{name: functools.partial(_ours, name) for name in marl_trl.list_envs()},
+    "navigation-continuous": functools.partial(_ours, "navigation", continuous_actions=True),
+    "transformed-navigation": lambda: TransformedEnv(_ours("navigation"), StepCounter()),
+    "serial-of-batched-navigation": lambda: SerialEnv(2, functools.partial(_ours, "navigation", 2)),
+    "vmas-navigation": lambda: VmasEnv("navigation", num_envs=4, max_steps=20, continuous_actions=False, seed=0),
+    "vmas-navigation-continuous": lambda: VmasEnv("navigation", num_envs=4, max_steps=20, continuous_actions=True,
+                                                  seed=0),
+    "pettingzoo-simple_spread": lambda: marl_trl.wrap_pettingzoo(
+        marl_trl.mpe2_module("simple_spread").parallel_env(max_cycles=25)),
+    "pettingzoo-simple_tag": lambda: marl_trl.wrap_pettingzoo(
+        marl_trl.mpe2_module("simple_tag").parallel_env(max_cycles=25)),
+    "serial-lbforaging": lambda: SerialEnv(2, _lbf),
+    "parallel-lbforaging": lambda: ParallelEnv(2, _lbf, mp_start_method="fork"),
+}
+
+
+def run_settings(algorithm: str, env) -> dict:
+    """Tiny iterations of ``algorithm``: 20 frames each (a 1-row env collects 20 steps), one evaluation episode."""
+    run = dict(frames_per_batch=20, eval_episodes=1, progress=False, logger=None, hidden_sizes=(8,))
+    cfg = default_config(algorithm)
+    if hasattr(cfg, "batch_size"):
+        run.update(batch_size=8, buffer_size=200, updates_per_batch=1)
+    if hasattr(cfg, "minibatch_size"):
+        run.update(minibatch_size=10, num_epochs=1)
+    return run
+
+
+def cell(algorithm: str, label: str, tmp_path) -> str:
+    """``"ok"`` or the refusal message; raises if anything else goes wrong."""
+    env = ENVS[label]()
+    try:
+        try:
+            check_compatible(algorithm, env)
+        except ValueError as refusal:
+            with pytest.raises(ValueError, match="fit|handle|need"):  # train refuses the same way, before building
+                marl_trl.train(algorithm, env=env, total_frames=40, **run_settings(algorithm, env))
+            return str(refusal)
+        settings = run_settings(algorithm, env)
+        first = marl_trl.train(algorithm, env=env, total_frames=40, log_dir=tmp_path, **settings)
+        assert [h["frames"] for h in first.history] == [20, 40]
+        assert all(math.isfinite(v) for h in first.history for k, v in h.items() if k.startswith("loss/"))
+        resumed = marl_trl.train(algorithm, env=env, total_frames=60, resume=first.checkpoint,
+                                 **{k: v for k, v in settings.items() if k in ("eval_episodes", "progress", "logger")})
+        assert [h["frames"] for h in resumed.history] == [20, 40, 60]
+        assert math.isfinite(marl_trl.evaluate(resumed.policy, env=env, episodes=1, seed=5)["mean"])
+        return "ok"
+    finally:
+        if hasattr(env, "close") and not env.is_closed:
+            env.close()
+
+
+#: the cells refused on purpose: (algorithm family, env) pairs whose layout the algorithm cannot train
+VALUE = ("iql", "qmix", "vdn")
+MULTI_GROUP = ("simple_tag", "pettingzoo-simple_tag")
+CONTINUOUS = ("navigation-continuous", "vmas-navigation-continuous")
+
+
+@pytest.mark.parametrize("label", list(ENVS))
+@pytest.mark.parametrize("algorithm", marl_trl.list_algorithms())
+def test_every_algorithm_trains_or_is_refused_before_training(algorithm, label, tmp_path):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        outcome = cell(algorithm, label, tmp_path)
+    if algorithm in VALUE and label in MULTI_GROUP:
+        assert "single agent group" in outcome and "algorithms that handle several groups" in outcome
+    elif algorithm in VALUE and label in CONTINUOUS:
+        assert "has continuous actions" in outcome and "algorithms that fit: ['iddpg', 'ippo'" in outcome
+    else:
+        assert outcome == "ok"
