@@ -35,14 +35,12 @@ def log_scalars(logger, record: dict, frames: int) -> None:
 
 def plot_learning_curve(history: list[dict], path: Path, title: str, baseline: dict | None = None) -> Path:
     """Save eval return vs frames (with random/oracle lines where known) as a PNG; returns the path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global state, no GUI backend, a third of the time
 
     pts = [(h["frames"], h["eval/episode_return"]) for h in history if "eval/episode_return" in h]
     train_pts = [(h["frames"], h["train/episode_return"]) for h in history if "train/episode_return" in h]
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    fig = Figure(figsize=(6, 4), dpi=100)
+    ax = fig.subplots()
     if train_pts:
         ax.plot(*zip(*train_pts), color="0.7", lw=1, label="train (exploring)")
     if pts:
@@ -54,9 +52,8 @@ def plot_learning_curve(history: list[dict], path: Path, title: str, baseline: d
     ax.set_ylabel("episode return")
     ax.set_title(title)
     ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.13, right=0.97, bottom=0.12, top=0.92)  # fixed margins: one draw, not two
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 

@@ -219,8 +219,12 @@ def test_parity_with_mpe2(kind, kw, stage, start):
 
         def record(obs, ep=ep):
             ep["obs"].append(obs)
-            ep["state"].append(raw.state() if core.visibility.full else np.zeros(1))  # PO: not compared
-            ep["full_state"].append(full_state(raw, full_scenario))
+            if core.visibility.full:  # mpe2's state() is then the full one: one computation serves both
+                ep["state"].append(raw.state())
+                ep["full_state"].append(ep["state"][-1])
+            else:
+                ep["state"].append(np.zeros(1))  # the partial observations' concatenation: not compared
+                ep["full_state"].append(full_state(raw, full_scenario))
             p, v = world_arrays(raw)
             ep["pos"].append(p)
             ep["vel"].append(v)

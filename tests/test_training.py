@@ -190,20 +190,20 @@ def test_cli_answers_a_mistake_with_one_line_and_exit_2(tmp_path, capsys, argv, 
         main(["--debug", *argv])
 
 
-def test_cli_lists_and_trains_and_evaluates(tmp_path):
-    assert run_cli("envs").stdout.split() == marl_trl.list_envs()
-    assert "qmix" in run_cli("algorithms").stdout
+def test_cli_lists_and_trains_and_evaluates(tmp_path, capsys):
+    from marl_trl.cli import main
+
+    assert main(["envs"]) == 0 and capsys.readouterr().out.split() == marl_trl.list_envs()
+    assert main(["algorithms"]) == 0 and "qmix" in capsys.readouterr().out
+    # the entry point itself, end to end in a fresh interpreter: `python -m marl_trl train ...`
     out = run_cli("train", "vdn", "--env", "navigation", "--frames", "200", "--num-envs", "10", "--log-dir",
                   str(tmp_path), "--set", "frames_per_batch=100", "--set", "batch_size=16", "--set",
                   "updates_per_batch=2", "--set", "hidden_sizes=(16,)", "--eval-episodes", "10", "--no-progress")
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout[out.stdout.index("{"):])
     assert report["frames"] == 200 and Path(report["checkpoint"]).is_file()
-    ev = run_cli("eval", report["checkpoint"], "--episodes", "20")
-    assert ev.returncode == 0, ev.stderr
-    assert json.loads(ev.stdout)["episodes"] == 20
-    bad = run_cli("train", "vdn", "--set", "lrr=1")
-    assert bad.returncode != 0 and "lrr" in bad.stderr
+    assert main(["eval", report["checkpoint"], "--episodes", "20"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"] == 20
 
 
 def test_sigkill_then_resume_loses_at_most_one_interval(tmp_path):
