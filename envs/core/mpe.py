@@ -50,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import BatchedCore, check_bool
+from .base import BatchedCore, check_bool, check_positive_float
 from .render import draw_circles
 
 # ------------------------------------------------------------------------------- physics constants (mpe2 World)
@@ -324,12 +324,7 @@ def check_visibility(num_agent_neighbors, num_landmark_neighbors, radius, knn_mo
             raise ValueError(f"{name} must be None or an int in [0, {top}] (the number of {what}), got {k}.")
         ks[name] = int(k)
     if radius is not None:
-        if isinstance(radius, bool) or not isinstance(radius, (int, float, np.integer, np.floating)):
-            raise TypeError(f"radius must be None or a finite number > 0, got {radius!r} of type "
-                            f"{type(radius).__name__}.")
-        if not np.isfinite(radius) or radius <= 0:
-            raise ValueError(f"radius must be None or a finite number > 0, got {radius}.")
-        radius = float(radius)
+        radius = check_positive_float("radius", radius)
     if knn_mode not in KNN_MODES:
         raise ValueError(f"knn_mode must be one of {list(KNN_MODES)}, got {knn_mode!r}.")
     return Visibility(ks["num_agent_neighbors"], ks["num_landmark_neighbors"], radius, knn_mode)
@@ -357,9 +352,8 @@ def slot_weights(rel: np.ndarray, k: int | None, vis: Visibility) -> np.ndarray:
     visible = np.ones(dist.shape, dtype=bool) if k is None else rank < k
     if vis.radius is not None:
         visible &= dist <= vis.radius
-    slots = M if (k is None or vis.knn_mode == "masked") else k
     if vis.knn_mode == "compact":
-        w = rank[:, None, :, :] == np.arange(slots)[None, :, None, None]  # [a, S, M, B]
+        w = rank[:, None, :, :] == np.arange(vis.slots(k, M))[None, :, None, None]  # [a, S, M, B]
     else:
         w = np.broadcast_to(np.eye(M, dtype=bool)[None, :, :, None], (rel.shape[1], M, M, rel.shape[3]))
     return w & visible[:, None]

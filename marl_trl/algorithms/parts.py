@@ -147,6 +147,13 @@ class AlgorithmSpec:
     description: str = ""
     config_spaces: Callable[[Any], tuple[frozenset[str], str]] | None = None
 
+    def state_needed(self, config: Any | None) -> bool:
+        """Whether it reads a root ``"state"`` under ``config`` (:attr:`needs_state`, asked of the config)."""
+        need = self.needs_state
+        if callable(need):
+            return bool(need(config if isinstance(config, self.config_cls) else None))
+        return bool(need)
+
     def spaces_for(self, config: Any | None) -> tuple[frozenset[str], str]:
         """``(action spaces, why)`` under ``config``: :attr:`action_spaces` unless :attr:`config_spaces` narrows
         them for this config, with a few words on why and how to widen them."""

@@ -77,11 +77,6 @@ def default_config(name: str, **overrides) -> Any:
     return spec.config_cls(**overrides)
 
 
-def _needs_state(spec: AlgorithmSpec, config: Any | None) -> bool:
-    need = spec.needs_state
-    return bool(need(config if isinstance(config, spec.config_cls) else None) if callable(need) else need)
-
-
 def _fitting(space: str, multi_group: bool) -> list[str]:
     return [n for n, s in sorted(ALGORITHMS.items()) if space in s.action_spaces and (s.multi_group or not multi_group)]
 
@@ -134,9 +129,9 @@ def check_compatible(name: str, env: EnvBase, group_algorithms: Mapping[str, Pla
         if (g, "reward") not in env.full_reward_spec.keys(True, True):
             raise ValueError(f"{spec.name} needs a per-agent reward ({g!r}, 'reward'); the env's reward keys are "
                              f"{env.reward_keys}.")
-    if _needs_state(spec, config) and "state" not in env.full_observation_spec.keys():
+    if spec.state_needed(config) and "state" not in env.full_observation_spec.keys():
         fits = [n for n in _fitting(action_space_of(action_spec[groups[0], "action"]), multi)
-                if not _needs_state(ALGORITHMS[n], None)]
+                if not ALGORITHMS[n].state_needed(None)]
         raise ValueError(f"{spec.name} was told to condition on a global 'state' at the root of the observation "
                          f"spec, which this env lacks; set mixer_input='observations' (or 'auto'), or use one of "
                          f"{fits}.")
