@@ -5,7 +5,7 @@ The numpy cores (:mod:`envs.core`) import neither torch nor marl_trl. :func:`mak
 
 >>> import envs
 >>> envs.list_envs()
-['matrix', 'navigation', 'simple_spread', 'simple_tag', 'two_step']
+['matrix', 'memory', 'navigation', 'simple_spread', 'simple_tag', 'two_step']
 >>> core = envs.make_core("navigation", num_envs=8, seed=0)
 >>> core.observe()["agents"].shape
 (8, 3, 8)
@@ -26,6 +26,7 @@ if TYPE_CHECKING:  # pragma: no cover
 #: The registry: env name -> ``"module:Class"`` of its numpy core (imported on first use).
 REGISTRY: dict[str, str] = {
     "matrix": "envs.core.matrix:MatrixGame",
+    "memory": "envs.core.memory:Memory",
     "navigation": "envs.core.navigation:Navigation",
     "simple_spread": "envs.core.simple_spread:SimpleSpread",
     "simple_tag": "envs.core.simple_tag:SimpleTag",

@@ -23,6 +23,7 @@ from .algorithms.registry import policy_from_checkpoint
 from .checkpoint import load_checkpoint
 from .environments import cap_episodes, innermost, make_env
 from .episodes import episode_returns, normalized, reward_groups, summarize
+from .recurrent import recurrent_env
 
 __all__ = ["HELDOUT_EPISODES", "HELDOUT_SEED", "episode_returns", "evaluate", "evaluate_policy", "heldout_evaluation",
            "reward_groups", "summarize"]
@@ -35,7 +36,9 @@ HELDOUT_EPISODES = 2000
 
 def evaluate_policy(policy: TensorDictModuleBase, env: EnvBase, episodes: int, seed: int,
                     one_per_row: bool = False) -> dict:
-    """:func:`summarize` of ``episodes`` greedy episodes of ``policy`` on ``env`` (seeded with ``seed``)."""
+    """:func:`summarize` of ``episodes`` greedy episodes of ``policy`` on ``env`` (seeded with ``seed``); a recurrent
+    policy's hidden state is carried and reset by :func:`marl_trl.recurrent.recurrent_env`."""
+    env = recurrent_env(env, policy)
     return summarize(episode_returns(env, policy, episodes, seed=seed, one_per_row=one_per_row))
 
 

@@ -33,7 +33,6 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase, TransformedEnv
 
 from . import baselines
@@ -47,9 +46,10 @@ from .checkpoint import RunState
 from .environments import cap_episodes, episode_limit, make_env
 from .episodes import RunningReturns, normalized
 from .evaluation import HELDOUT_EPISODES, HELDOUT_SEED, evaluate_policy, heldout_evaluation
+from .recurrent import recurrent_env
 from .reporting import log_scalars, make_logger, plot_learning_curve, quiet_torchrl
 from .runsettings import check_count, resolve_env, resolve_run
-from .updates import collect_checked, nonfinite_parameters, update
+from .updates import collect_checked, make_replay_buffer, nonfinite_parameters, update
 
 __all__ = ["TIMING_KEYS", "TrainResult", "train"]
 
@@ -209,8 +209,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
     train_env, env_name = resolve_env(r.env, r.num_envs, seed, env_kwargs)
     train_env = cap_episodes(train_env, max_episode_steps)
     parts = _to_device(build(name, train_env, cfg), device)  # checks compatibility before building anything
-    buffer = None if parts.on_policy else TensorDictReplayBuffer(
-        storage=LazyTensorStorage(cfg.buffer_size, device=device), batch_size=cfg.batch_size)
+    buffer = make_replay_buffer(parts, device)
     run = RunState(name, cfg, parts, make_optimizer(parts, cfg), train_env, env_name, env_kwargs, seed, r.num_envs,
                    buffer=buffer, max_episode_steps=max_episode_steps)
     if r.checkpoint is not None:
@@ -224,6 +223,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
     # ---- loop
     if total_frames > run.frames:
         collect_env = TransformedEnv(train_env, parts.env_transform) if parts.env_transform is not None else train_env
+        collect_env = recurrent_env(collect_env, parts.exploration_policy)  # hidden states carried, reset at starts
         collector = Collector(collect_env, parts.exploration_policy, frames_per_batch=cfg.frames_per_batch,
                               total_frames=total_frames - run.frames, device="cpu", storing_device="cpu",
                               policy_device=device if device != "cpu" else None,

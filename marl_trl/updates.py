@@ -8,11 +8,23 @@ import math
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from .algorithms.parts import AlgorithmParts, sum_losses
 from .checkpoint import RunState
 
-__all__ = ["collect_checked", "nonfinite_parameters", "update"]
+__all__ = ["collect_checked", "make_replay_buffer", "nonfinite_parameters", "update"]
+
+
+def make_replay_buffer(parts: AlgorithmParts, device="cpu") -> TensorDictReplayBuffer | None:
+    """The run's replay buffer: ``None`` on-policy; else ``buffer_size`` transitions sampled ``batch_size`` at a
+    time, or, for recurrent agents (``parts.seq_len``), ``buffer_size // seq_len`` sequences sampled
+    ``batch_size // seq_len`` at a time (both at least 1), so the sizes stay counted in transitions."""
+    if parts.on_policy:
+        return None
+    cfg, length = parts.config, parts.seq_len or 1
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(max(1, cfg.buffer_size // length), device=device),
+                                  batch_size=max(1, cfg.batch_size // length))
 
 
 def _check_finite(loss_td: TensorDictBase, iteration: int, algorithm: str) -> None:
@@ -93,7 +105,9 @@ def update(run: RunState, processed: TensorDictBase, device) -> dict[str, float]
     totals: dict[str, float] = {}
     cfg = run.config
     if run.buffer is not None:
-        run.buffer.extend(processed.reshape(-1).to(device))
+        # transitions, or sequences [N, seq_len] of recurrent agents (the loss unrolls their time dimension)
+        length = run.parts.seq_len
+        run.buffer.extend((processed.reshape(-1, length) if length else processed.reshape(-1)).to(device))
         for _ in range(cfg.updates_per_batch):
             _gradient_step(run, run.buffer.sample(), totals)
     else:

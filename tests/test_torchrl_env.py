@@ -135,7 +135,7 @@ def test_render_returns_rgb_frame(name):
 
 
 def test_list_envs_and_unknown_names():
-    assert marl_trl.list_envs() == ["matrix", "navigation", "simple_spread", "simple_tag", "two_step"]
+    assert marl_trl.list_envs() == ["matrix", "memory", "navigation", "simple_spread", "simple_tag", "two_step"]
     with pytest.raises(ValueError, match="navigation"):
         marl_trl.make_env("nope")
     with pytest.raises(TypeError, match="n_agnets.*valid ones"):

@@ -23,7 +23,7 @@ from torchrl.objectives import LossModule
 from ..config import OPTIMIZERS
 from ..models import AgentNet
 
-__all__ = ["AlgorithmParts", "AlgorithmSpec", "ScheduleGroup", "UpdaterGroup", "action_space_of", "agent_net",
+__all__ = ["AlgorithmParts", "AlgorithmSpec", "Chain", "ScheduleGroup", "UpdaterGroup", "action_space_of", "agent_net",
            "identity", "make_optimizer", "sum_losses"]
 
 
@@ -32,7 +32,20 @@ def identity(tensordict: TensorDictBase) -> TensorDictBase:
     return tensordict
 
 
-@dataclass
+class Chain:
+    """``process_batch`` functions applied one after the other (a picklable composition).
+
+    >>> Chain(lambda x: x + 1, lambda x: x * 10)(1)
+    20
+    """
+
+    def __init__(self, *functions: Callable) -> None:
+        self.functions = functions
+
+    def __call__(self, tensordict):
+        for f in self.functions:
+            tensordict = f(tensordict)
+        return tensordict
 
 
 @dataclass
@@ -57,6 +70,8 @@ class AlgorithmParts:
             it; a hand-written loop wraps its env in ``TransformedEnv(env, parts.env_transform)``.
         config: the validated config the parts were built from.
         name: the registry name of the algorithm.
+        seq_len: for recurrent agents, the steps of every sequence ``process_batch`` returns (``[N, seq_len]``; the
+            replay buffer then stores and samples sequences); ``None`` for transitions.
     """
 
     loss: LossModule | dict[str, LossModule]
@@ -70,6 +85,7 @@ class AlgorithmParts:
     env_transform: Any | None = None
     config: Any = None
     name: str = ""
+    seq_len: int | None = None
 
     def losses(self) -> dict[str, LossModule]:
         """``{group or "": loss}``: the loss modules whatever the shape of :attr:`loss`."""

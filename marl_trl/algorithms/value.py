@@ -53,14 +53,17 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
 from torchrl.objectives.multiagent import QMixerLoss
 
 from ..config import LOSS_FUNCTIONS, ConfigBase
-from ..environments import group_map
-from ..models import AgentIdEncoder
+from ..environments import episode_limit, group_map
+from ..models import AgentIdEncoder, MultiAgentGRU
+from ..recurrent import MultiAgentGRUModule, SequenceChunks
 from ..transforms import GroupDoneFlags, NStepReturns, TeamReward
-from .parts import AlgorithmParts, AlgorithmSpec
+from .parts import AlgorithmParts, AlgorithmSpec, Chain
 
 log = logging.getLogger(__name__)
 
 MIXER_INPUTS = ("auto", "state", "observations")
+#: per-agent network kinds (``ValueConfig.agent_net``)
+AGENT_NETS = ("mlp", "gru")
 
 __all__ = ["SPECS", "ValueConfig", "build_iql", "build_qmix", "build_vdn", "make_q_policy", "make_target_updater"]
 
@@ -97,6 +100,13 @@ class ValueConfig(ConfigBase):
     # observation of the group, as TorchRL's QMIX example and BenchMARL do without a state) or "auto" (the state
     # where the env has one, else the observations, said once in the log)
     mixer_input: str = "auto"
+    # per-agent Q-network: "mlp" (feed-forward, hidden_sizes) or "gru" (pymarl's recurrent agent: a linear layer of
+    # gru_hidden units, a GRU cell, a linear head; marl_trl.models.MultiAgentGRU). A GRU run replays sequences.
+    agent_net: str = "mlp"
+    gru_hidden: int = 64  # GRU state size (and its input layer's width)
+    # GRU only: steps per replayed sequence; None = the env's episode limit (whole episodes when they are
+    # synchronised with the collected batches). A shorter one replays chunks that start from the stored hidden state.
+    seq_len: int | None = None
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first field whose value makes no sense."""
@@ -112,6 +122,10 @@ class ValueConfig(ConfigBase):
         self.check_networks(empty_ok=True)
         self.check_choice("loss_function", LOSS_FUNCTIONS)
         self.check_choice("mixer_input", MIXER_INPUTS)
+        self.check_choice("agent_net", AGENT_NETS)
+        self.check_ints("gru_hidden")
+        if self.seq_len is not None:
+            self.check_ints("seq_len")
 
 
 def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig) -> tuple[TensorDictSequential, EGreedyModule]:
@@ -131,11 +145,16 @@ def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig) -> tuple[TensorDic
     n_agents = group_action_spec.shape[0]
     agent_action_spec = group_action_spec[0]  # one agent's spec, shape (): QValueModule wants it, not the group's
     n_actions = agent_action_spec.space.n
-    mlp = MultiAgentMLP(obs_dim + (n_agents if cfg.agent_id else 0), n_actions, n_agents, centralized=False,
-                        share_params=cfg.share_params, device=env.device, depth=len(cfg.hidden_sizes),
-                        num_cells=list(cfg.hidden_sizes), activation_class=cfg.activation_class)
-    net = nn.Sequential(AgentIdEncoder(n_agents), mlp) if cfg.agent_id else mlp
-    q_values = TensorDictModule(net, in_keys=[(group, "observation")], out_keys=[(group, "action_value")])
+    if cfg.agent_net == "gru":
+        net = MultiAgentGRU(obs_dim, n_actions, n_agents, hidden_size=cfg.gru_hidden, agent_id=cfg.agent_id,
+                            share_params=cfg.share_params, activation_class=cfg.activation_class, device=env.device)
+        q_values = MultiAgentGRUModule(net, group, out_key=(group, "action_value"))
+    else:
+        mlp = MultiAgentMLP(obs_dim + (n_agents if cfg.agent_id else 0), n_actions, n_agents, centralized=False,
+                            share_params=cfg.share_params, device=env.device, depth=len(cfg.hidden_sizes),
+                            num_cells=list(cfg.hidden_sizes), activation_class=cfg.activation_class)
+        net = nn.Sequential(AgentIdEncoder(n_agents), mlp) if cfg.agent_id else mlp
+        q_values = TensorDictModule(net, in_keys=[(group, "observation")], out_keys=[(group, "action_value")])
     greedy = QValueModule(action_value_key=(group, "action_value"), spec=agent_action_spec,
                           out_keys=[(group, "action"), (group, "action_value"), (group, "chosen_action_value")])
     policy = TensorDictSequential(q_values, greedy)
@@ -166,11 +185,29 @@ def _policy_intermediates(group: str) -> ExcludeTransform:
     return ExcludeTransform((group, "action_value"), (group, "chosen_action_value"))
 
 
-def _parts(loss, policy, egreedy, cfg: ValueConfig, process_batch) -> AlgorithmParts:
+def sequence_length(env: EnvBase, cfg) -> int | None:
+    """Steps per replayed sequence of a recurrent config (``cfg.seq_len``, else the env's episode limit), ``None``
+    for a feed-forward one; an env that declares no episode limit needs ``seq_len``."""
+    if cfg.agent_net != "gru":
+        return None
+    if cfg.seq_len is not None:
+        return cfg.seq_len
+    limit = episode_limit(env)
+    if limit is None:
+        raise ValueError(f"{type(cfg).__name__}.seq_len is None (replay whole episodes), but this env declares no "
+                         f"episode limit; set seq_len (sequences of that many steps, which start from the hidden "
+                         f"state stored at collection) or cap the episodes (train(..., max_episode_steps=N)).")
+    return limit
+
+
+def _parts(loss, policy, egreedy, cfg: ValueConfig, process_batch, env: EnvBase) -> AlgorithmParts:
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
+    seq_len = sequence_length(env, cfg)
+    if seq_len is not None:
+        process_batch = Chain(process_batch, SequenceChunks(seq_len))  # [*E, T] -> sequences [N, seq_len]
     return AlgorithmParts(loss=loss, policy=policy, exploration_policy=TensorDictSequential(policy, egreedy),
                           target_updater=make_target_updater(loss, cfg), exploration_module=egreedy,
-                          on_policy=False, process_batch=process_batch, loss_keys=("loss",))
+                          on_policy=False, process_batch=process_batch, loss_keys=("loss",), seq_len=seq_len)
 
 
 def build_iql(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
@@ -193,7 +230,7 @@ def build_iql(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
     # per-agent done flags where the env has root ones only (VMAS, LBForaging)
     process_batch = Compose(GroupDoneFlags([g]), _policy_intermediates(g),
                             NStepReturns(cfg.n_steps, cfg.gamma, reward_key=(g, "reward")))
-    return _parts(loss, policy, egreedy, cfg, process_batch)
+    return _parts(loss, policy, egreedy, cfg, process_batch, env)
 
 
 def _build_mixed(env: EnvBase, cfg: ValueConfig, mixer: nn.Module, mixer_in_keys: list) -> AlgorithmParts:
@@ -207,7 +244,7 @@ def _build_mixed(env: EnvBase, cfg: ValueConfig, mixer: nn.Module, mixer_in_keys
                   action_value=(g, "action_value"), reward="reward", done="done", terminated="terminated")
     process_batch = Compose(TeamReward(g, reduction="mean", out_key="reward"), _policy_intermediates(g),
                             NStepReturns(cfg.n_steps, cfg.gamma, reward_key="reward"))
-    return _parts(loss, policy, egreedy, cfg, process_batch)
+    return _parts(loss, policy, egreedy, cfg, process_batch, env)
 
 
 def build_vdn(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
