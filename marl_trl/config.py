@@ -19,10 +19,11 @@ ValueError: Toy.lr must be a finite number > 0, got -1.0.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from torch import nn
 
-__all__ = ["ACTIVATIONS", "LOSS_FUNCTIONS", "OPTIMIZERS", "ConfigBase"]
+__all__ = ["ACTIVATIONS", "AGENT_NETS", "LOSS_FUNCTIONS", "OPTIMIZERS", "ConfigBase", "RecurrentFields"]
 
 #: hidden-layer activations a config names by string
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
@@ -30,6 +31,8 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "el
 OPTIMIZERS = ("adam", "rmsprop")
 #: TD / value regression losses (TorchRL's ``loss_function`` names)
 LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
+#: per-agent network kinds (``agent_net``): feed-forward or pymarl's recurrent agent
+AGENT_NETS = ("mlp", "gru")
 
 
 def _is_number(x) -> bool:
@@ -118,3 +121,24 @@ class ConfigBase:
         self.check_number("lr", 0.0, low_open=True)
         self.check_number("max_grad_norm", 0.0, low_open=True, none_ok=True)
         self.check_choice("optimizer", OPTIMIZERS)
+
+
+@dataclass(frozen=True)
+class RecurrentFields:
+    """The agent-network fields the configs with recurrent agents share (their checks: :meth:`check_recurrence`)."""
+
+    # per-agent network: "mlp" (feed-forward, hidden_sizes) or "gru" (pymarl's recurrent agent: a linear layer of
+    # gru_hidden units, a GRU cell, a linear head; marl_trl.models.MultiAgentGRU). A GRU run learns from sequences.
+    agent_net: str = "mlp"
+    gru_hidden: int = 64  # GRU state size (and its input layer's width)
+    # GRU only: steps per learnt sequence; None = the env's episode limit (whole episodes when they are synchronised
+    # with the collected batches). A shorter one learns from chunks that start from the hidden state stored at
+    # collection.
+    seq_len: int | None = None
+
+    def check_recurrence(self) -> None:
+        """``agent_net`` (one of :data:`AGENT_NETS`), ``gru_hidden`` and ``seq_len`` (ints >= 1; seq_len or None)."""
+        self.check_choice("agent_net", AGENT_NETS)
+        self.check_ints("gru_hidden")
+        if self.seq_len is not None:
+            self.check_ints("seq_len")

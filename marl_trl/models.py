@@ -173,6 +173,12 @@ class MultiAgentGRU(nn.Module):
         hs = torch.stack(states, -3)
         return self._linear(hs, self.w_out, self.b_out), hs
 
+    @torch.no_grad()
+    def scale_last_layer(self, gain: float) -> None:
+        """Multiply the head's weights by ``gain`` and zero its bias (MAPPO's small policy-head init)."""
+        self.w_out.mul_(gain)
+        self.b_out.zero_()
+
     def extra_repr(self) -> str:
         return f"n_agents={self.n_agents}, hidden_size={self.hidden_size}, share_params={self.share_params}"
 

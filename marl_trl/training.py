@@ -209,6 +209,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
     train_env, env_name = resolve_env(r.env, r.num_envs, seed, env_kwargs)
     train_env = cap_episodes(train_env, max_episode_steps)
     parts = _to_device(build(name, train_env, cfg), device)  # checks compatibility before building anything
+    _check_sequences(parts, train_env)
     buffer = make_replay_buffer(parts, device)
     run = RunState(name, cfg, parts, make_optimizer(parts, cfg), train_env, env_name, env_kwargs, seed, r.num_envs,
                    buffer=buffer, max_episode_steps=max_episode_steps)
@@ -362,6 +363,18 @@ def _make_loop(run: RunState, total_frames: int, log_dir, logger, callback, devi
         loop.bar = tqdm(total=total_frames, initial=run.frames, unit="fr", dynamic_ncols=True,
                         desc=f"{run.algorithm}:{run.env_name or 'env'}")
     return loop
+
+
+def _check_sequences(parts: AlgorithmParts, env: EnvBase) -> None:
+    """Recurrent agents learn from sequences of ``seq_len`` steps cut from each collected batch: every env row must
+    collect at least that many steps per batch."""
+    rows = max(1, env.batch_size.numel())
+    length, fpb = parts.seq_len, parts.config.frames_per_batch
+    if length is not None and fpb // rows < length:
+        raise ValueError(f"frames_per_batch={fpb} collects {fpb // rows} steps per env row ({rows} rows), fewer than "
+                         f"the {length}-step sequences the recurrent agents learn from (seq_len; default the episode "
+                         f"limit): raise frames_per_batch to at least {rows * length}, use fewer envs or a shorter "
+                         f"seq_len.")
 
 
 def _to_device(parts: AlgorithmParts, device) -> AlgorithmParts:

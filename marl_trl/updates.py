@@ -103,16 +103,16 @@ def update(run: RunState, processed: TensorDictBase, device) -> dict[str, float]
     """Off-policy: store the batch, take ``updates_per_batch`` steps on replay samples. On-policy: ``num_epochs``
     passes of shuffled minibatches of ``minibatch_size`` over the batch just collected."""
     totals: dict[str, float] = {}
-    cfg = run.config
+    cfg, length = run.config, run.parts.seq_len
+    # transitions, or the sequences [N, seq_len] of recurrent agents (their losses unroll the time dimension)
+    data = (processed.reshape(-1, length) if length else processed.reshape(-1)).to(device)
     if run.buffer is not None:
-        # transitions, or sequences [N, seq_len] of recurrent agents (the loss unrolls their time dimension)
-        length = run.parts.seq_len
-        run.buffer.extend((processed.reshape(-1, length) if length else processed.reshape(-1)).to(device))
+        run.buffer.extend(data)
         for _ in range(cfg.updates_per_batch):
             _gradient_step(run, run.buffer.sample(), totals)
     else:
-        data = processed.reshape(-1).to(device)
-        n, mb = data.numel(), min(cfg.minibatch_size, data.numel())
+        n = data.shape[0]
+        mb = min(max(1, cfg.minibatch_size // (length or 1)), n)  # whole sequences per minibatch
         for _ in range(cfg.num_epochs):
             perm = torch.randperm(n, device=data.device)
             for start in range(0, n - mb + 1, mb):

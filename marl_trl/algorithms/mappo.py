@@ -70,11 +70,20 @@ from torchrl.modules import PopArtValueNorm, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
-from ..config import LOSS_FUNCTIONS, ConfigBase
+from ..config import LOSS_FUNCTIONS, ConfigBase, RecurrentFields
 from ..environments import group_map
 from ..models import AgentStateNet, CentralNet, Denormalized
+from ..recurrent import SequenceChunks
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
-from .parts import AlgorithmParts, AlgorithmSpec, action_space_of, agent_net
+from .parts import (
+    AlgorithmParts,
+    AlgorithmSpec,
+    Chain,
+    action_space_of,
+    agent_net,
+    recurrent_agent_module,
+    sequence_length,
+)
 
 __all__ = ["SPECS", "ComputeAdvantages", "PPOConfig", "build_ippo", "build_mappo", "make_ppo_actor"]
 
@@ -83,8 +92,10 @@ FAMILY = ("ippo", "mappo")  #: the algorithms a PPOConfig trains (and a per-grou
 
 
 @dataclass(frozen=True)
-class PPOConfig(ConfigBase):
-    """Hyper-parameters of MAPPO and IPPO; validated on construction.
+class PPOConfig(ConfigBase, RecurrentFields):
+    """Hyper-parameters of MAPPO and IPPO; validated on construction. ``agent_net="gru"`` gives recurrent actors (the
+    MAPPO paper's recurrent policy; :class:`~marl_trl.config.RecurrentFields`), trained on sequences of ``seq_len``
+    steps (minibatches of ``minibatch_size // seq_len`` sequences); the critics stay feed-forward.
 
     Frames are env transitions: one step of a batch of ``B`` envs is ``B`` frames (each holds every agent).
     """
@@ -129,6 +140,7 @@ class PPOConfig(ConfigBase):
         self.check_choice("critic_input", _CRITIC_INPUTS)
         self.check_choice("loss_critic_type", LOSS_FUNCTIONS)
         self.check_bools("value_norm", "clip_value")
+        self.check_recurrence()
         check_group_algorithms(self, FAMILY)
 
 
@@ -147,18 +159,26 @@ def make_ppo_actor(env: EnvBase, group: str, cfg: PPOConfig) -> ProbabilisticAct
     n_agents = spec.shape[0]
     continuous = action_space_of(spec) == "continuous"
     n_out = 2 * spec.shape[-1] if continuous else spec.space.n
-    net = agent_net(cfg, env, obs_dim, n_out, n_agents)
-    net.scale_last_layer(cfg.policy_head_gain)
     obs_key = (group, "observation")
+    if cfg.agent_net == "gru":
+        out_key = (group, "loc_scale") if continuous else (group, "logits")
+        recurrent = recurrent_agent_module(cfg, env, group, obs_dim, n_out, out_key=out_key)
+        recurrent.module.scale_last_layer(cfg.policy_head_gain)
+        params = TensorDictSequential(recurrent, TensorDictModule(
+            NormalParamExtractor(), in_keys=[out_key], out_keys=[(group, "loc"), (group, "scale")])) \
+            if continuous else recurrent
+    else:
+        net = agent_net(cfg, env, obs_dim, n_out, n_agents)
+        net.scale_last_layer(cfg.policy_head_gain)
+        params = TensorDictModule(nn.Sequential(net, NormalParamExtractor()) if continuous else net,
+                                  in_keys=[obs_key],
+                                  out_keys=[(group, "loc"), (group, "scale")] if continuous else [(group, "logits")])
     if continuous:
-        params = TensorDictModule(nn.Sequential(net, NormalParamExtractor()), in_keys=[obs_key],
-                                  out_keys=[(group, "loc"), (group, "scale")])
         return ProbabilisticActor(params, in_keys=[(group, "loc"), (group, "scale")], out_keys=[(group, "action")],
                                   spec=spec, distribution_class=TanhNormal,
                                   distribution_kwargs={"low": spec.space.low, "high": spec.space.high},
                                   return_log_prob=True, log_prob_key=(group, "action_log_prob"))
-    logits = TensorDictModule(net, in_keys=[obs_key], out_keys=[(group, "logits")])  # [*B, n, n_actions]
-    return ProbabilisticActor(logits, in_keys=[(group, "logits")], out_keys=[(group, "action")], spec=spec,
+    return ProbabilisticActor(params, in_keys=[(group, "logits")], out_keys=[(group, "action")], spec=spec,
                               distribution_class=torch.distributions.Categorical, return_log_prob=True,
                               log_prob_key=(group, "action_log_prob"))
 
@@ -234,9 +254,13 @@ def _build_ppo(env: EnvBase, cfg: PPOConfig, default: str) -> AlgorithmParts:
         losses[g] = _make_loss(env, g, cfg, algorithm, actor)
     policy = TensorDictSequential(*policies)
     # stochastic under the collector's ExplorationType.RANDOM, greedy under DETERMINISTIC: one policy serves both
-    return AlgorithmParts(loss=losses, policy=policy, exploration_policy=policy,
-                          process_batch=ComputeAdvantages(losses), on_policy=True,
-                          loss_keys=("loss_objective", "loss_critic", "loss_entropy"))
+    seq_len = sequence_length(env, cfg)
+    process_batch = ComputeAdvantages(losses)  # on the [n_envs, T] batch, then (GRU actors) into sequences
+    if seq_len is not None:
+        process_batch = Chain(process_batch, SequenceChunks(seq_len))
+    return AlgorithmParts(loss=losses, policy=policy, exploration_policy=policy, process_batch=process_batch,
+                          on_policy=True, loss_keys=("loss_objective", "loss_critic", "loss_entropy"),
+                          seq_len=seq_len)
 
 
 def build_mappo(env: EnvBase, cfg: PPOConfig) -> AlgorithmParts:

@@ -21,10 +21,12 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import LossModule
 
 from ..config import OPTIMIZERS
-from ..models import AgentNet
+from ..environments import episode_limit
+from ..models import AgentNet, MultiAgentGRU
+from ..recurrent import MultiAgentGRUModule
 
 __all__ = ["AlgorithmParts", "AlgorithmSpec", "Chain", "ScheduleGroup", "UpdaterGroup", "action_space_of", "agent_net",
-           "identity", "make_optimizer", "sum_losses"]
+           "identity", "make_optimizer", "recurrent_agent_module", "sequence_length", "sum_losses"]
 
 
 def identity(tensordict: TensorDictBase) -> TensorDictBase:
@@ -222,3 +224,28 @@ def agent_net(cfg: Any, env: EnvBase, in_features: int, n_outputs: int, n_agents
     ``share_params``, ``hidden_sizes``, ``activation``) on ``env``'s device: every actor and per-agent critic."""
     return AgentNet(in_features, n_outputs, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
                     hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
+
+
+def sequence_length(env: EnvBase, cfg: Any) -> int | None:
+    """Steps per learnt sequence of a recurrent config (``cfg.seq_len``, else the env's episode limit), ``None`` for
+    a feed-forward one; an env that declares no episode limit needs ``seq_len``."""
+    if getattr(cfg, "agent_net", "mlp") != "gru":
+        return None
+    if cfg.seq_len is not None:
+        return cfg.seq_len
+    limit = episode_limit(env)
+    if limit is None:
+        raise ValueError(f"{type(cfg).__name__}.seq_len is None (learn from whole episodes), but this env declares "
+                         f"no episode limit; set seq_len (sequences of that many steps, which start from the hidden "
+                         f"state stored at collection) or cap the episodes (train(..., max_episode_steps=N)).")
+    return limit
+
+
+def recurrent_agent_module(cfg: Any, env: EnvBase, group: str, in_features: int, n_outputs: int,
+                           out_key) -> MultiAgentGRUModule:
+    """The keyed :class:`~marl_trl.recurrent.MultiAgentGRUModule` of a config's GRU fields (``gru_hidden``,
+    ``agent_id``, ``share_params``, ``activation``) reading ``(group, "observation")`` and writing ``out_key``."""
+    n_agents = env.full_action_spec_unbatched[group, "action"].shape[0]
+    net = MultiAgentGRU(in_features, n_outputs, n_agents, hidden_size=cfg.gru_hidden, agent_id=cfg.agent_id,
+                        share_params=cfg.share_params, activation_class=cfg.activation_class, device=env.device)
+    return MultiAgentGRUModule(net, group, out_key=out_key)

@@ -52,25 +52,25 @@ from torchrl.modules.models.multiagent import QMixer, VDNMixer
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
 from torchrl.objectives.multiagent import QMixerLoss
 
-from ..config import LOSS_FUNCTIONS, ConfigBase
-from ..environments import episode_limit, group_map
-from ..models import AgentIdEncoder, MultiAgentGRU
-from ..recurrent import MultiAgentGRUModule, SequenceChunks
+from ..config import LOSS_FUNCTIONS, ConfigBase, RecurrentFields
+from ..environments import group_map
+from ..models import AgentIdEncoder
+from ..recurrent import SequenceChunks
 from ..transforms import GroupDoneFlags, NStepReturns, TeamReward
-from .parts import AlgorithmParts, AlgorithmSpec, Chain
+from .parts import AlgorithmParts, AlgorithmSpec, Chain, recurrent_agent_module, sequence_length
 
 log = logging.getLogger(__name__)
 
 MIXER_INPUTS = ("auto", "state", "observations")
-#: per-agent network kinds (``ValueConfig.agent_net``)
-AGENT_NETS = ("mlp", "gru")
+
 
 __all__ = ["SPECS", "ValueConfig", "build_iql", "build_qmix", "build_vdn", "make_q_policy", "make_target_updater"]
 
 
 @dataclass(frozen=True)
-class ValueConfig(ConfigBase):
+class ValueConfig(ConfigBase, RecurrentFields):
     """Hyper-parameters of the value-based algorithms (IQL, VDN, QMIX); validated on construction.
+    ``agent_net``, ``gru_hidden`` and ``seq_len`` (:class:`~marl_trl.config.RecurrentFields`) choose MLP or GRU agents.
 
     Frames are env transitions: one step of a batch of ``B`` envs is ``B`` frames.
     """
@@ -100,13 +100,6 @@ class ValueConfig(ConfigBase):
     # observation of the group, as TorchRL's QMIX example and BenchMARL do without a state) or "auto" (the state
     # where the env has one, else the observations, said once in the log)
     mixer_input: str = "auto"
-    # per-agent Q-network: "mlp" (feed-forward, hidden_sizes) or "gru" (pymarl's recurrent agent: a linear layer of
-    # gru_hidden units, a GRU cell, a linear head; marl_trl.models.MultiAgentGRU). A GRU run replays sequences.
-    agent_net: str = "mlp"
-    gru_hidden: int = 64  # GRU state size (and its input layer's width)
-    # GRU only: steps per replayed sequence; None = the env's episode limit (whole episodes when they are
-    # synchronised with the collected batches). A shorter one replays chunks that start from the stored hidden state.
-    seq_len: int | None = None
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first field whose value makes no sense."""
@@ -122,10 +115,7 @@ class ValueConfig(ConfigBase):
         self.check_networks(empty_ok=True)
         self.check_choice("loss_function", LOSS_FUNCTIONS)
         self.check_choice("mixer_input", MIXER_INPUTS)
-        self.check_choice("agent_net", AGENT_NETS)
-        self.check_ints("gru_hidden")
-        if self.seq_len is not None:
-            self.check_ints("seq_len")
+        self.check_recurrence()
 
 
 def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig) -> tuple[TensorDictSequential, EGreedyModule]:
@@ -146,9 +136,7 @@ def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig) -> tuple[TensorDic
     agent_action_spec = group_action_spec[0]  # one agent's spec, shape (): QValueModule wants it, not the group's
     n_actions = agent_action_spec.space.n
     if cfg.agent_net == "gru":
-        net = MultiAgentGRU(obs_dim, n_actions, n_agents, hidden_size=cfg.gru_hidden, agent_id=cfg.agent_id,
-                            share_params=cfg.share_params, activation_class=cfg.activation_class, device=env.device)
-        q_values = MultiAgentGRUModule(net, group, out_key=(group, "action_value"))
+        q_values = recurrent_agent_module(cfg, env, group, obs_dim, n_actions, out_key=(group, "action_value"))
     else:
         mlp = MultiAgentMLP(obs_dim + (n_agents if cfg.agent_id else 0), n_actions, n_agents, centralized=False,
                             share_params=cfg.share_params, device=env.device, depth=len(cfg.hidden_sizes),
@@ -183,21 +171,6 @@ def _only_group(env: EnvBase) -> str:
 def _policy_intermediates(group: str) -> ExcludeTransform:
     # the action values are recomputed by the loss; storing them would only fill the buffer
     return ExcludeTransform((group, "action_value"), (group, "chosen_action_value"))
-
-
-def sequence_length(env: EnvBase, cfg) -> int | None:
-    """Steps per replayed sequence of a recurrent config (``cfg.seq_len``, else the env's episode limit), ``None``
-    for a feed-forward one; an env that declares no episode limit needs ``seq_len``."""
-    if cfg.agent_net != "gru":
-        return None
-    if cfg.seq_len is not None:
-        return cfg.seq_len
-    limit = episode_limit(env)
-    if limit is None:
-        raise ValueError(f"{type(cfg).__name__}.seq_len is None (replay whole episodes), but this env declares no "
-                         f"episode limit; set seq_len (sequences of that many steps, which start from the hidden "
-                         f"state stored at collection) or cap the episodes (train(..., max_episode_steps=N)).")
-    return limit
 
 
 def _parts(loss, policy, egreedy, cfg: ValueConfig, process_batch, env: EnvBase) -> AlgorithmParts:
