@@ -28,7 +28,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.data.postprocs import MultiStep
 from torchrl.envs.transforms import Transform
 
-__all__ = ["GroupDoneFlags", "NStepReturns", "TeamReward"]
+__all__ = ["GroupDoneFlags", "NStepReturns", "StandardiseRewards", "TeamReward"]
 
 _REDUCTIONS = ("mean", "sum")
 
@@ -174,3 +174,39 @@ class NStepReturns(Transform):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(n_steps={self.n_steps}, gamma={self.gamma}, reward_key={self.reward_key!r})"
+
+
+class StandardiseRewards(Transform):
+    """Rewards of collected data standardised with running statistics (pymarl's ``standardise_rewards``).
+
+    Every call first folds the batch's ``("next", reward_key)`` into a running mean and variance (Chan et al.'s
+    parallel update, so the result does not depend on how the data was batched), then writes
+    ``(r − mean) / sqrt(var + eps)``. The statistics are buffers (``state_dict`` saves them).
+
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> t = StandardiseRewards()
+    >>> out = t(TensorDict({("next", "reward"): torch.tensor([[1.0], [3.0]])}, batch_size=[2]))
+    >>> out["next", "reward"].flatten().tolist(), t.mean.item(), t.var.item()
+    ([-1.0, 1.0], 2.0, 1.0)
+    """
+
+    def __init__(self, reward_key: NestedKey = "reward", eps: float = 1e-8) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+        self.reward_key, self.eps = reward_key, float(eps)
+        self.register_buffer("mean", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("var", torch.ones((), dtype=torch.float64))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        key = ("next", *((self.reward_key,) if isinstance(self.reward_key, str) else self.reward_key))
+        r = tensordict.get(key)
+        x = r.detach().double().flatten()
+        n, m, v = float(x.numel()), x.mean(), x.var(unbiased=False)
+        total = self.count + n
+        delta = m - self.mean
+        self.var.copy_((self.var * self.count + v * n + delta ** 2 * self.count * n / total) / total)
+        self.mean.add_(delta * n / total)
+        self.count.copy_(total)
+        tensordict.set(key, ((r - self.mean) / (self.var + self.eps).sqrt()).to(r.dtype))
+        return tensordict

@@ -227,9 +227,10 @@ def agent_net(cfg: Any, env: EnvBase, in_features: int, n_outputs: int, n_agents
 
 
 def sequence_length(env: EnvBase, cfg: Any) -> int | None:
-    """Steps per learnt sequence of a recurrent config (``cfg.seq_len``, else the env's episode limit), ``None`` for
-    a feed-forward one; an env that declares no episode limit needs ``seq_len``."""
-    if getattr(cfg, "agent_net", "mlp") != "gru":
+    """Steps per learnt sequence (``cfg.seq_len``, else the env's episode limit) of a config that learns from
+    sequences (GRU agents, or TD(λ) targets), ``None`` for one that learns from transitions; an env that declares no
+    episode limit needs ``seq_len``."""
+    if getattr(cfg, "agent_net", "mlp") != "gru" and getattr(cfg, "td_lambda", None) is None:
         return None
     if cfg.seq_len is not None:
         return cfg.seq_len

@@ -43,20 +43,24 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import torch
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.envs.transforms import Compose, ExcludeTransform
+from torchrl.envs.utils import step_mdp
 from torchrl.modules import EGreedyModule, MultiAgentMLP, QValueModule
 from torchrl.modules.models.multiagent import QMixer, VDNMixer
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
 from torchrl.objectives.multiagent import QMixerLoss
+from torchrl.objectives.utils import distance_loss
 
 from ..config import LOSS_FUNCTIONS, ConfigBase, RecurrentFields
 from ..environments import group_map
 from ..models import AgentIdEncoder
 from ..recurrent import SequenceChunks
-from ..transforms import GroupDoneFlags, NStepReturns, TeamReward
+from ..transforms import GroupDoneFlags, NStepReturns, StandardiseRewards, TeamReward
 from .parts import AlgorithmParts, AlgorithmSpec, Chain, recurrent_agent_module, sequence_length
 
 log = logging.getLogger(__name__)
@@ -64,7 +68,8 @@ log = logging.getLogger(__name__)
 MIXER_INPUTS = ("auto", "state", "observations")
 
 
-__all__ = ["SPECS", "ValueConfig", "build_iql", "build_qmix", "build_vdn", "make_q_policy", "make_target_updater"]
+__all__ = ["SPECS", "DoubleQMixerLoss", "ValueConfig", "build_iql", "build_qmix", "build_vdn", "make_q_policy",
+           "make_target_updater"]
 
 
 @dataclass(frozen=True)
@@ -100,6 +105,13 @@ class ValueConfig(ConfigBase, RecurrentFields):
     # observation of the group, as TorchRL's QMIX example and BenchMARL do without a state) or "auto" (the state
     # where the env has one, else the observations, said once in the log)
     mixer_input: str = "auto"
+    # TD(lambda) targets over replayed sequences (TorchRL's TDLambda estimator; pymarl2's QMIX: 0.6); None is TD(0).
+    # Any lambda replays sequences (seq_len steps), also for MLP agents.
+    td_lambda: float | None = None
+    # double Q-learning: the next action by the online agents, its value by the target agents (and mixer)
+    double_q: bool = False
+    # standardise the (team) reward with running mean/std before storing it (pymarl's standardise_rewards)
+    standardise_rewards: bool = False
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first field whose value makes no sense."""
@@ -116,6 +128,10 @@ class ValueConfig(ConfigBase, RecurrentFields):
         self.check_choice("loss_function", LOSS_FUNCTIONS)
         self.check_choice("mixer_input", MIXER_INPUTS)
         self.check_recurrence()
+        self.check_number("td_lambda", 0.0, 1.0, none_ok=True)
+        self.check_bools("double_q", "standardise_rewards")
+        if self.td_lambda is not None and self.n_steps > 1:
+            raise self.bad("n_steps", "1 when td_lambda is set (TD(lambda) already mixes every n-step return)")
 
 
 def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig) -> tuple[TensorDictSequential, EGreedyModule]:
@@ -173,14 +189,67 @@ def _policy_intermediates(group: str) -> ExcludeTransform:
     return ExcludeTransform((group, "action_value"), (group, "chosen_action_value"))
 
 
-def _parts(loss, policy, egreedy, cfg: ValueConfig, process_batch, env: EnvBase) -> AlgorithmParts:
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
+def _parts(loss, policy, egreedy, cfg: ValueConfig, process_batch, env: EnvBase, reward_key) -> AlgorithmParts:
+    if not cfg.td_lambda:  # None, or lambda 0, which is TD(0) (TorchRL 0.14's vectorised TD(lambda) fails at 0)
+        loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
+    else:
+        loss.make_value_estimator(ValueEstimators.TDLambda, gamma=cfg.gamma, lmbda=cfg.td_lambda)
+    if cfg.standardise_rewards:
+        # a submodule of the loss, so checkpoints (the loss's state_dict) keep its running statistics
+        loss.reward_standardiser = StandardiseRewards(reward_key)
+        process_batch = Compose(process_batch, loss.reward_standardiser)
     seq_len = sequence_length(env, cfg)
     if seq_len is not None:
         process_batch = Chain(process_batch, SequenceChunks(seq_len))  # [*E, T] -> sequences [N, seq_len]
     return AlgorithmParts(loss=loss, policy=policy, exploration_policy=TensorDictSequential(policy, egreedy),
                           target_updater=make_target_updater(loss, cfg), exploration_module=egreedy,
                           on_policy=False, process_batch=process_batch, loss_keys=("loss",), seq_len=seq_len)
+
+
+class DoubleQMixerLoss(QMixerLoss):
+    """``QMixerLoss`` with a double-Q target: the next joint action is the online agents' greedy one, its value
+    ``Q_tot`` the target agents' and target mixer's at that action (van Hasselt et al.; pymarl's ``double_q``).
+    ``QMixerLoss`` itself takes the next action from the target agents.
+
+    The rest is ``QMixerLoss``'s: predicted ``Q_tot(s, u)`` of the online networks, the target from the value
+    estimator (TD(0) or TD(λ)) given the next values, ``{"loss": scalar}`` out. Discrete (categorical) actions.
+
+    >>> import envs
+    >>> from marl_trl.algorithms import build
+    >>> parts = build("vdn", envs.make_env("two_step", num_envs=4, seed=0), double_q=True, hidden_sizes=(8,))
+    >>> batch = parts.process_batch(parts.policy(envs.make_env("two_step", num_envs=4).rollout(2)))
+    >>> type(parts.loss).__name__, parts.loss(batch)["loss"].shape
+    ('DoubleQMixerLoss', torch.Size([]))
+    """
+
+    @torch.no_grad()
+    def next_values(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``Q_tot^target(s', argmax_u Q^online(o', u))`` ``[*B, 1]`` for the ``"next"`` entries of ``tensordict``."""
+        keys = self.tensor_keys
+        online = step_mdp(tensordict, keep_other=False)
+        target = online.clone()
+        with self.local_value_network_params.data.to_module(self.local_value_network, preserve_module_state=False):
+            action = self.local_value_network(online).get(keys.action)  # [*B, n]
+        with self.target_local_value_network_params.to_module(self.local_value_network,
+                                                              preserve_module_state=False):
+            q = self.local_value_network(target).get(keys.action_value)  # [*B, n, A]
+        target.set(keys.local_value, q.gather(-1, action.unsqueeze(-1)))
+        with self.target_mixer_network_params.to_module(self.mixer_network, preserve_module_state=False):
+            return self.mixer_network(target).get(keys.global_value)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        keys = self.tensor_keys
+        td = tensordict.clone(False)
+        with self.local_value_network_params.to_module(self.local_value_network, preserve_module_state=False):
+            self.local_value_network(td)
+        action = tensordict.get(keys.action)
+        td.set(keys.local_value, td.get(keys.action_value).gather(-1, action.unsqueeze(-1)))
+        with self.mixer_network_params.to_module(self.mixer_network, preserve_module_state=False):
+            self.mixer_network(td)
+        predicted = td.get(keys.global_value).squeeze(-1)
+        target = self.value_estimator.value_estimate(td, target_params=self._cached_target_params,
+                                                     next_value=self.next_values(td)).squeeze(-1)
+        return TensorDict({"loss": distance_loss(predicted, target, self.loss_function).mean()}, [])
 
 
 def build_iql(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
@@ -196,28 +265,29 @@ def build_iql(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
     g = _only_group(env)
     policy, egreedy = make_q_policy(env, g, cfg)
     loss = DQNLoss(policy, action_space=env.full_action_spec_unbatched[g, "action"], delay_value=True,
-                   loss_function=cfg.loss_function)
+                   loss_function=cfg.loss_function, double_dqn=cfg.double_q)
     # done/terminated at the reward's shape [*B, n, 1], so each agent's target is its own
     loss.set_keys(action=(g, "action"), action_value=(g, "action_value"), value=(g, "chosen_action_value"),
                   reward=(g, "reward"), done=(g, "done"), terminated=(g, "terminated"))
     # per-agent done flags where the env has root ones only (VMAS, LBForaging)
     process_batch = Compose(GroupDoneFlags([g]), _policy_intermediates(g),
                             NStepReturns(cfg.n_steps, cfg.gamma, reward_key=(g, "reward")))
-    return _parts(loss, policy, egreedy, cfg, process_batch, env)
+    return _parts(loss, policy, egreedy, cfg, process_batch, env, (g, "reward"))
 
 
 def _build_mixed(env: EnvBase, cfg: ValueConfig, mixer: nn.Module, mixer_in_keys: list) -> AlgorithmParts:
     g = _only_group(env)
     policy, egreedy = make_q_policy(env, g, cfg)
     mixer = TensorDictModule(mixer, in_keys=mixer_in_keys, out_keys=["chosen_action_value"])  # [*B, 1]
-    loss = QMixerLoss(policy, mixer, action_space=env.full_action_spec_unbatched[g, "action"], delay_value=True,
-                      loss_function=cfg.loss_function)
+    loss_cls = DoubleQMixerLoss if cfg.double_q else QMixerLoss
+    loss = loss_cls(policy, mixer, action_space=env.full_action_spec_unbatched[g, "action"], delay_value=True,
+                    loss_function=cfg.loss_function)
     # the team value is trained on a team reward and the root done flags, both [*B, 1]
     loss.set_keys(local_value=(g, "chosen_action_value"), global_value="chosen_action_value", action=(g, "action"),
                   action_value=(g, "action_value"), reward="reward", done="done", terminated="terminated")
     process_batch = Compose(TeamReward(g, reduction="mean", out_key="reward"), _policy_intermediates(g),
                             NStepReturns(cfg.n_steps, cfg.gamma, reward_key="reward"))
-    return _parts(loss, policy, egreedy, cfg, process_batch, env)
+    return _parts(loss, policy, egreedy, cfg, process_batch, env, "reward")
 
 
 def build_vdn(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
