@@ -123,6 +123,8 @@ def q_tot_table(parts, obs: torch.Tensor, state: torch.Tensor, n_actions: int) -
     loss = parts.loss
     joint = torch.cartesian_prod(torch.arange(n_actions), torch.arange(n_actions))  # [A*A, 2]
     td = _probe_td(obs, state, joint.shape[0])
+    if hasattr(loss, "joint_q"):  # QPLEX, QTRAN (its Q_jt), Weighted QMIX
+        return loss.joint_q(td, joint).reshape(n_actions, n_actions).numpy()
     with loss.local_value_network_params.to_module(loss.local_value_network):
         loss.local_value_network(td)
     q = td.get(loss.tensor_keys.action_value)  # [A*A, 2, A]

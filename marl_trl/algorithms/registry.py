@@ -5,7 +5,7 @@ modules here) and :func:`build`.
 
 >>> import envs
 >>> list_algorithms()
-['iddpg', 'ippo', 'iql', 'maddpg', 'mappo', 'qmix', 'vdn']
+['cw_qmix', 'iddpg', 'ippo', 'iql', 'maddpg', 'mappo', 'ow_qmix', 'qmix', 'qplex', 'qtran', 'vdn']
 >>> parts = build("qmix", envs.make_env("navigation", num_envs=2, seed=0), hidden_sizes=(16,))
 >>> type(parts.loss).__name__, type(parts.target_updater).__name__, parts.on_policy
 ('QMixerLoss', 'SoftUpdate', False)
@@ -24,7 +24,7 @@ from torchrl.envs import EnvBase
 from ..checkpoint import env_signature, load_checkpoint, load_losses
 from ..environments import group_map
 from ..presets import Preset, find_preset, get_preset
-from . import maddpg, mappo, value
+from . import maddpg, mappo, successors, value
 from .groups import FIXED_POLICIES, PlanEntry, checkpointable_plan, group_module, is_fixed
 from .parts import AlgorithmParts, AlgorithmSpec, action_space_of
 
@@ -33,7 +33,8 @@ __all__ = ["ALGORITHMS", "build", "check_compatible", "default_config", "get_spe
            "resolve_algorithm", "resolve_preset"]
 
 #: name -> spec, in the order the families declare them; :func:`register_algorithm` adds more.
-ALGORITHMS: dict[str, AlgorithmSpec] = {s.name: s for s in (*value.SPECS, *mappo.SPECS, *maddpg.SPECS)}
+ALGORITHMS: dict[str, AlgorithmSpec] = {s.name: s for s in (*value.SPECS, *successors.SPECS, *mappo.SPECS,
+                                                              *maddpg.SPECS)}
 
 
 def register_algorithm(spec: AlgorithmSpec) -> AlgorithmSpec:

@@ -69,7 +69,7 @@ MIXER_INPUTS = ("auto", "state", "observations")
 
 
 __all__ = ["SPECS", "DoubleQMixerLoss", "ValueConfig", "build_iql", "build_qmix", "build_vdn", "make_q_policy",
-           "make_target_updater"]
+           "make_target_updater", "mixer_key", "needs_state", "team_parts"]
 
 
 @dataclass(frozen=True)
@@ -112,6 +112,11 @@ class ValueConfig(ConfigBase, RecurrentFields):
     double_q: bool = False
     # standardise the (team) reward with running mean/std before storing it (pymarl's standardise_rewards)
     standardise_rewards: bool = False
+    qplex_heads: int = 4  # QPLEX only: attention heads of the duplex dueling mixer (its width: mixing_embed_dim)
+    joint_hidden: int = 64  # QTRAN's Q_jt / V_jt and Weighted QMIX's central mixer: hidden width (2 layers)
+    lambda_opt: float = 1.0  # QTRAN only: weight of L_opt (pymarl: 1)
+    lambda_nopt: float = 0.1  # QTRAN only: weight of L_nopt (pymarl: 0.1)
+    wqmix_alpha: float = 0.1  # OW-/CW-QMIX only: the weight alpha of the down-weighted joint actions (paper: 0.1)
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first field whose value makes no sense."""
@@ -130,15 +135,20 @@ class ValueConfig(ConfigBase, RecurrentFields):
         self.check_recurrence()
         self.check_number("td_lambda", 0.0, 1.0, none_ok=True)
         self.check_bools("double_q", "standardise_rewards")
+        self.check_ints("qplex_heads", "joint_hidden")
+        self.check_number("lambda_opt", 0.0)
+        self.check_number("lambda_nopt", 0.0)
+        self.check_number("wqmix_alpha", 0.0, 1.0, low_open=True)
         if self.td_lambda is not None and self.n_steps > 1:
             raise self.bad("n_steps", "1 when td_lambda is set (TD(lambda) already mixes every n-step return)")
 
 
-def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig) -> tuple[TensorDictSequential, EGreedyModule]:
+def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig,
+                  value_key=None) -> tuple[TensorDictSequential, EGreedyModule]:
     """Greedy per-agent Q-policy of ``group`` and its epsilon-greedy exploration module.
 
-    Reads ``(group, "observation") [*B, n, obs_dim]``; writes ``(group, "action_value") [*B, n, A]``,
-    ``(group, "action") [*B, n]`` (the argmax) and ``(group, "chosen_action_value") [*B, n, 1]``.
+    Reads ``(group, "observation") [*B, n, obs_dim]``; writes ``(group, "action_value") [*B, n, A]`` (or
+    ``value_key``), ``(group, "action") [*B, n]`` (the argmax) and ``(group, "chosen_action_value") [*B, n, 1]``.
 
     >>> import envs, torch
     >>> env = envs.make_env("navigation", num_envs=4, seed=0)
@@ -151,16 +161,17 @@ def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig) -> tuple[TensorDic
     n_agents = group_action_spec.shape[0]
     agent_action_spec = group_action_spec[0]  # one agent's spec, shape (): QValueModule wants it, not the group's
     n_actions = agent_action_spec.space.n
+    value_key = (group, "action_value") if value_key is None else value_key
     if cfg.agent_net == "gru":
-        q_values = recurrent_agent_module(cfg, env, group, obs_dim, n_actions, out_key=(group, "action_value"))
+        q_values = recurrent_agent_module(cfg, env, group, obs_dim, n_actions, out_key=value_key)
     else:
         mlp = MultiAgentMLP(obs_dim + (n_agents if cfg.agent_id else 0), n_actions, n_agents, centralized=False,
                             share_params=cfg.share_params, device=env.device, depth=len(cfg.hidden_sizes),
                             num_cells=list(cfg.hidden_sizes), activation_class=cfg.activation_class)
         net = nn.Sequential(AgentIdEncoder(n_agents), mlp) if cfg.agent_id else mlp
-        q_values = TensorDictModule(net, in_keys=[(group, "observation")], out_keys=[(group, "action_value")])
-    greedy = QValueModule(action_value_key=(group, "action_value"), spec=agent_action_spec,
-                          out_keys=[(group, "action"), (group, "action_value"), (group, "chosen_action_value")])
+        q_values = TensorDictModule(net, in_keys=[(group, "observation")], out_keys=[value_key])
+    greedy = QValueModule(action_value_key=value_key, spec=agent_action_spec,
+                          out_keys=[(group, "action"), value_key, (group, "chosen_action_value")])
     policy = TensorDictSequential(q_values, greedy)
     egreedy = EGreedyModule(spec=group_action_spec, eps_init=float(cfg.eps_init), eps_end=float(cfg.eps_end),
                             annealing_num_steps=cfg.eps_anneal_frames, action_key=(group, "action"),
@@ -189,7 +200,8 @@ def _policy_intermediates(group: str) -> ExcludeTransform:
     return ExcludeTransform((group, "action_value"), (group, "chosen_action_value"))
 
 
-def _parts(loss, policy, egreedy, cfg: ValueConfig, process_batch, env: EnvBase, reward_key) -> AlgorithmParts:
+def _parts(loss, policy, egreedy, cfg: ValueConfig, process_batch, env: EnvBase, reward_key,
+           loss_keys: tuple[str, ...] = ("loss",)) -> AlgorithmParts:
     if not cfg.td_lambda:  # None, or lambda 0, which is TD(0) (TorchRL 0.14's vectorised TD(lambda) fails at 0)
         loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
     else:
@@ -203,7 +215,7 @@ def _parts(loss, policy, egreedy, cfg: ValueConfig, process_batch, env: EnvBase,
         process_batch = Chain(process_batch, SequenceChunks(seq_len))  # [*E, T] -> sequences [N, seq_len]
     return AlgorithmParts(loss=loss, policy=policy, exploration_policy=TensorDictSequential(policy, egreedy),
                           target_updater=make_target_updater(loss, cfg), exploration_module=egreedy,
-                          on_policy=False, process_batch=process_batch, loss_keys=("loss",), seq_len=seq_len)
+                          on_policy=False, process_batch=process_batch, loss_keys=loss_keys, seq_len=seq_len)
 
 
 class DoubleQMixerLoss(QMixerLoss):
@@ -285,9 +297,17 @@ def _build_mixed(env: EnvBase, cfg: ValueConfig, mixer: nn.Module, mixer_in_keys
     # the team value is trained on a team reward and the root done flags, both [*B, 1]
     loss.set_keys(local_value=(g, "chosen_action_value"), global_value="chosen_action_value", action=(g, "action"),
                   action_value=(g, "action_value"), reward="reward", done="done", terminated="terminated")
-    process_batch = Compose(TeamReward(g, reduction="mean", out_key="reward"), _policy_intermediates(g),
+    return team_parts(loss, policy, egreedy, cfg, env, g)
+
+
+def team_parts(loss, policy, egreedy, cfg: ValueConfig, env: EnvBase, group: str,
+               loss_keys: tuple[str, ...] = ("loss",)) -> AlgorithmParts:
+    """The parts of a team-value loss (VDN, QMIX and their successors): data stored with the agent-mean team reward
+    ``("next", "reward") [*B, 1]``, without the policy's intermediate keys, n-step/standardised/cut into sequences
+    as the config says; the target updater and the value estimator of ``cfg``."""
+    process_batch = Compose(TeamReward(group, reduction="mean", out_key="reward"), _policy_intermediates(group),
                             NStepReturns(cfg.n_steps, cfg.gamma, reward_key="reward"))
-    return _parts(loss, policy, egreedy, cfg, process_batch, env, "reward")
+    return _parts(loss, policy, egreedy, cfg, process_batch, env, "reward", loss_keys)
 
 
 def build_vdn(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
@@ -332,7 +352,7 @@ def mixer_key(env: EnvBase, group: str, cfg: ValueConfig):
     return (group, "observation")
 
 
-def _needs_state(cfg: ValueConfig | None) -> bool:
+def needs_state(cfg: ValueConfig | None) -> bool:
     """QMIX needs a root state only when told to read it (``mixer_input="state"``)."""
     return cfg is not None and cfg.mixer_input == "state"
 
@@ -344,6 +364,6 @@ SPECS = (
     AlgorithmSpec(name="vdn", config_cls=ValueConfig, builder=build_vdn, action_spaces=frozenset({"discrete"}),
                   needs_root_done=True, description="value decomposition networks (QMixerLoss + VDNMixer)"),
     AlgorithmSpec(name="qmix", config_cls=ValueConfig, builder=build_qmix, action_spaces=frozenset({"discrete"}),
-                  needs_state=_needs_state, needs_root_done=True,
+                  needs_state=needs_state, needs_root_done=True,
                   description="QMIX (QMixerLoss + QMixer on the state, or the joint observations without one)"),
 )

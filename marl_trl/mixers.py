@@ -1,0 +1,130 @@
+"""Joint-value networks of QMIX's successors: plain ``nn.Module``s over tensors, no keys (as :mod:`marl_trl.models`).
+
+TorchRL has ``QMixer`` and ``VDNMixer``; these are what QPLEX, QTRAN and Weighted QMIX add. Shapes: ``[*B]`` any
+batch (and time) dims, ``n`` agents, ``A`` actions per agent, ``S`` the mixer's input (the global state, or the
+joint observations flattened).
+
+- :class:`QPLEXMixer` — the duplex dueling mixer: ``Q_tot = Σ_i (w_i V_i + b_i) + Σ_i λ_i(s, u) w_i A_i``.
+- :class:`JointActionValue` — an unrestricted ``Q(s, u)`` over the state and every agent's one-hot action (QTRAN's
+  ``Q_jt``).
+- :class:`StateValue` — ``V(s)`` (QTRAN's ``V_jt``).
+- :class:`CentralMixer` — an unrestricted feed-forward mixer of per-agent utilities and the state (Weighted QMIX's
+  ``Q̂*``).
+
+References:
+    Wang et al., QPLEX: Duplex Dueling Multi-Agent Q-Learning, ICLR 2021. https://arxiv.org/abs/2008.01062
+    Son et al., QTRAN: Learning to Factorize with Transformation, ICML 2019. https://arxiv.org/abs/1905.05408
+    Rashid et al., Weighted QMIX, NeurIPS 2020. https://arxiv.org/abs/2006.10800
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torchrl.modules import MLP
+
+__all__ = ["CentralMixer", "JointActionValue", "QPLEXMixer", "StateValue"]
+
+
+def _mlp(in_features: int, out_features: int, hidden: int, depth: int = 1, device=None) -> MLP:
+    return MLP(in_features=in_features, out_features=out_features, num_cells=[hidden] * depth,
+               activation_class=nn.ReLU, device=device)
+
+
+class QPLEXMixer(nn.Module):
+    """QPLEX's duplex dueling mixer (Wang et al. 2021, Eq. 9-11; the ``DMAQ_SI_Weight`` attention of its code).
+
+    ``forward(q [*B, n], v [*B, n], actions [*B, n, A], state [*B, S]) -> Q_tot [*B, 1]`` where ``q`` are the agents'
+    chosen ``Q_i(τ_i, u_i)``, ``v`` their ``V_i(τ_i) = max_u Q_i(τ_i, u)`` and ``actions`` the joint action one-hot:
+
+    - transformation: ``w_i(s) = |f_w(s)_i| + ε > 0``, ``b_i(s)``; ``V_i' = w_i V_i + b_i``, ``A_i' = w_i (q_i − v_i)``;
+    - duplex dueling: ``Q_tot = Σ_i V_i' + Σ_i λ_i(s, u) A_i'``, ``λ_i = Σ_k |key_k(s)| · σ(agent_k(s))_i ·
+      σ(action_k(s, u))_i > 0`` over ``heads`` heads.
+
+    As every ``A_i' <= 0`` with equality at the agent's greedy action and every ``λ_i > 0``, the joint greedy action
+    maximises ``Q_tot`` (the IGM principle), while ``λ`` lets ``Q_tot`` represent non-monotonic payoffs.
+
+    >>> mixer = QPLEXMixer(state_dim=3, n_agents=2, n_actions=4, embed_dim=8)
+    >>> q, v, s = torch.tensor([[-1.0, 0.5]]), torch.tensor([[0.0, 0.5]]), torch.zeros(1, 3)
+    >>> greedy, taken = torch.eye(4)[torch.tensor([[0, 0]])], torch.eye(4)[torch.tensor([[1, 2]])]
+    >>> mixer(q, v, taken, s).shape
+    torch.Size([1, 1])
+    >>> bool(mixer(v, v, greedy, s) >= mixer(q, v, taken, s))  # the greedy joint action has the largest Q_tot
+    True
+    """
+
+    def __init__(self, state_dim: int, n_agents: int, n_actions: int, embed_dim: int = 64, heads: int = 4,
+                 device=None) -> None:
+        super().__init__()
+        self.n_agents, self.n_actions, self.heads = int(n_agents), int(n_actions), int(heads)
+        self.weight = _mlp(state_dim, n_agents, embed_dim, device=device)
+        self.bias = _mlp(state_dim, n_agents, embed_dim, device=device)
+        self.keys = nn.ModuleList(_mlp(state_dim, 1, embed_dim, device=device) for _ in range(heads))
+        self.agents = nn.ModuleList(_mlp(state_dim, n_agents, embed_dim, device=device) for _ in range(heads))
+        joint = state_dim + n_agents * n_actions
+        self.actions = nn.ModuleList(_mlp(joint, n_agents, embed_dim, device=device) for _ in range(heads))
+
+    def lambdas(self, actions: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """``λ_i(s, u) > 0`` ``[*B, n]``."""
+        su = torch.cat([state, actions.flatten(-2)], -1)
+        return sum((k(state).abs() + 1e-10) * torch.sigmoid(a(state)) * torch.sigmoid(u(su))
+                   for k, a, u in zip(self.keys, self.agents, self.actions, strict=True))
+
+    def forward(self, q: torch.Tensor, v: torch.Tensor, actions: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        w = self.weight(state).abs() + 1e-10  # [*B, n]
+        v_tot = (w * v + self.bias(state)).sum(-1, keepdim=True)
+        a_tot = (self.lambdas(actions, state) * w * (q - v)).sum(-1, keepdim=True)
+        return v_tot + a_tot
+
+    def extra_repr(self) -> str:
+        return f"n_agents={self.n_agents}, n_actions={self.n_actions}, heads={self.heads}"
+
+
+class JointActionValue(nn.Module):
+    """``Q(s, u)``: an MLP over the state and the joint action one-hot, no structure imposed (QTRAN's ``Q_jt``).
+
+    ``forward(actions [*B, n, A], state [*B, S]) -> [*B, 1]``.
+
+    >>> JointActionValue(3, 2, 4, hidden=8)(torch.zeros(5, 2, 4), torch.zeros(5, 3)).shape
+    torch.Size([5, 1])
+    """
+
+    def __init__(self, state_dim: int, n_agents: int, n_actions: int, hidden: int = 64, device=None) -> None:
+        super().__init__()
+        self.net = _mlp(state_dim + n_agents * n_actions, 1, hidden, depth=2, device=device)
+
+    def forward(self, actions: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([state, actions.flatten(-2)], -1))
+
+
+class StateValue(nn.Module):
+    """``V(s)``: an MLP over the state (QTRAN's ``V_jt``). ``forward(state [*B, S]) -> [*B, 1]``.
+
+    >>> StateValue(3, hidden=8)(torch.zeros(5, 3)).shape
+    torch.Size([5, 1])
+    """
+
+    def __init__(self, state_dim: int, hidden: int = 64, device=None) -> None:
+        super().__init__()
+        self.net = _mlp(state_dim, 1, hidden, depth=2, device=device)
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self.net(state)
+
+
+class CentralMixer(nn.Module):
+    """Weighted QMIX's unrestricted ``Q̂*(s, u)``: a feed-forward net over the state and the agents' utilities of
+    their chosen actions (its code's ``FeedForwardMixer``), not monotonic in them.
+
+    ``forward(q [*B, n, 1], state [*B, S]) -> [*B, 1]``.
+
+    >>> CentralMixer(3, 2, hidden=8)(torch.zeros(5, 2, 1), torch.zeros(5, 3)).shape
+    torch.Size([5, 1])
+    """
+
+    def __init__(self, state_dim: int, n_agents: int, hidden: int = 64, device=None) -> None:
+        super().__init__()
+        self.net = _mlp(state_dim + n_agents, 1, hidden, depth=2, device=device)
+
+    def forward(self, q: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([state, q.flatten(-2)], -1))
