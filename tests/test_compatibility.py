@@ -83,13 +83,19 @@ def cell(algorithm: str, label: str, tmp_path) -> str:
 
 
 #: the cells refused on purpose: (algorithm family, env) pairs whose layout the algorithm cannot train
-VALUE = ("iql", "qmix", "vdn")
+VALUE = ("cw_qmix", "iql", "ow_qmix", "qmix", "qplex", "qtran", "vdn")
+#: QMIX's successors build on the value family's agents, data processing and env handling (``make_q_policy``,
+#: ``team_parts``, the same checks); they run on one env of each kind (ours, VMAS, PettingZoo, a batched TorchRL
+#: env, and one refusal of each reason) rather than on all of them, to keep the default suite short
+SUCCESSOR_ENVS = ("navigation", "memory", "vmas-navigation", "pettingzoo-simple_spread", "serial-lbforaging",
+                  "simple_tag", "navigation-continuous")
+CELLS = [(a, label) for a in marl_trl.list_algorithms() for label in ENVS
+         if a not in ("cw_qmix", "ow_qmix", "qplex", "qtran") or label in SUCCESSOR_ENVS]
 MULTI_GROUP = ("simple_tag", "pettingzoo-simple_tag")
 CONTINUOUS = ("navigation-continuous", "vmas-navigation-continuous")
 
 
-@pytest.mark.parametrize("label", list(ENVS))
-@pytest.mark.parametrize("algorithm", marl_trl.list_algorithms())
+@pytest.mark.parametrize("algorithm, label", CELLS)
 def test_every_algorithm_trains_or_is_refused_before_training(algorithm, label, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -100,6 +106,30 @@ def test_every_algorithm_trains_or_is_refused_before_training(algorithm, label, 
         assert "has continuous actions" in outcome and "algorithms that fit: ['iddpg', 'ippo'" in outcome
     else:
         assert outcome == "ok"
+
+
+#: recurrent agents on envs no one here wrote: the hidden state is primed, carried, reset and replayed through
+#: TorchRL's transforms whatever the env (sequences of 5 steps: a batched SerialEnv declares no episode limit)
+GRU_CELLS = [(a, label) for a in ("mappo", "qmix", "qtran", "vdn")
+             for label in ("vmas-navigation", "pettingzoo-simple_spread", "serial-lbforaging")]
+
+
+@pytest.mark.parametrize("algorithm, label", GRU_CELLS)
+def test_gru_agents_train_resume_and_evaluate_on_other_envs(algorithm, label, tmp_path):
+    env = ENVS[label]()
+    try:
+        settings = {**run_settings(algorithm, env), "agent_net": "gru", "gru_hidden": 8, "seq_len": 5}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            first = marl_trl.train(algorithm, env=env, total_frames=40, log_dir=tmp_path, **settings)
+            resumed = marl_trl.train(algorithm, env=env, total_frames=60, resume=first.checkpoint, progress=False,
+                                     logger=None, eval_episodes=1)
+            out = marl_trl.evaluate(resumed.policy, env=env, episodes=1, seed=5)
+        assert first.parts.seq_len == 5 and [h["frames"] for h in resumed.history] == [20, 40, 60]
+        assert math.isfinite(out["mean"])
+    finally:
+        if not env.is_closed:
+            env.close()
 
 
 # ---------------------------------------------------------------------------------- episodes that never end
