@@ -9,6 +9,8 @@ LOCK ?= requirements.lock
 TORCH_SPEC ?= torch==2.13.0
 PIP_SPEC ?= pip==26.3.1
 UV_SPEC ?= uv==0.13.15
+# pytest-xdist workers for `make test` (each test process runs torch on 1 thread: tests/conftest.py)
+TEST_WORKERS ?= auto
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 
@@ -31,7 +33,7 @@ install-bench: venv
 	$(PIP) install --quiet -c $(LOCK) -e ".[bench]"
 
 test: install-test
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS)
 
 demo: install
 	$(PY) -m marl_trl demo

@@ -58,8 +58,9 @@ GAMMA = 0.99
 RECIPE = dict(gamma=GAMMA, lr=3e-3, optimizer="rmsprop", batch_size=256, buffer_size=2 * EPISODES, target_update=25,
               hidden_sizes=(64,), share_params=True, agent_id=True, mixing_embed_dim=8, max_grad_norm=10.0,
               eps_init=1.0, eps_end=1.0)
-ALGOS = ("qmix", "vdn", "iql")
-MATRIX_GAMES = {"qtran": {}, "climbing": {}, "penalty": {"k": -100.0}}
+SUCCESSORS = ("qplex", "qtran", "ow_qmix", "cw_qmix")
+ALGOS = ("qmix", "vdn", "iql", *SUCCESSORS)
+MATRIX_GAMES = {"qtran": {}, "qplex": {}, "climbing": {}, "penalty": {"k": -100.0}}
 ALL_GAMES = ("two_step", *MATRIX_GAMES)
 TWO_STEP_STATES = {"1": 0, "2A": 1, "2B": 2}  # state name -> one-hot index (the env's observation and state)
 

@@ -15,7 +15,8 @@ Card: ``"matrix"``
 Presets (row = agent 0's action, column = agent 1's action):
 
 - ``climbing`` ``[[11,-30,0],[-30,7,6],[0,0,5]]``; ``penalty`` ``[[10,0,k],[0,2,0],[k,0,10]]``;
-  ``qtran`` ``[[8,-12,-12],[-12,0,0],[-12,0,0]]``; ``coordination`` ``[[10,0],[0,8]]``;
+  ``qtran`` ``[[8,-12,-12],[-12,0,0],[-12,0,0]]``; ``qplex`` ``[[8,-12,-12],[-12,6,0],[-12,0,6]]`` (QPLEX's harder
+  variant: two decoy optima of 6); ``coordination`` ``[[10,0],[0,8]]``;
   ``prisoners_dilemma`` ``[[(3,3),(0,5)],[(5,0),(1,1)]]`` (action 0 cooperate, 1 defect; general-sum).
 
 Card: ``"two_step"``
@@ -32,6 +33,7 @@ The two-step game of Rashid et al. (QMIX, ICML 2018, Fig. 3 / Table 2).
 References:
     Rashid et al., QMIX, ICML 2018. https://arxiv.org/abs/1803.11485
     Son et al., QTRAN, ICML 2019. https://arxiv.org/abs/1905.05408
+    Wang et al., QPLEX, ICLR 2021. https://arxiv.org/abs/2008.01062
     Claus & Boutilier, The dynamics of reinforcement learning in cooperative multiagent systems, AAAI 1998.
 
 >>> game = MatrixGame(num_envs=2, preset="climbing")
@@ -60,6 +62,7 @@ PRESETS = {
     "climbing": lambda k: [[11, -30, 0], [-30, 7, 6], [0, 0, 5]],
     "penalty": _penalty,
     "qtran": lambda k: [[8, -12, -12], [-12, 0, 0], [-12, 0, 0]],
+    "qplex": lambda k: [[8, -12, -12], [-12, 6, 0], [-12, 0, 6]],
     "coordination": lambda k: [[10, 0], [0, 8]],
     "prisoners_dilemma": lambda k: [[(3, 3), (0, 5)], [(5, 0), (1, 1)]],
 }
