@@ -112,8 +112,9 @@ def test_successors_train_checkpoint_and_resume(name, agent_net, tmp_path):
     assert env.rollout(6, resumed.policy)["agents", "action"].shape == (4, 6, 2)
 
 
-@pytest.mark.parametrize("changes, field", [({"wqmix_alpha": 0.0}, "wqmix_alpha"), ({"wqmix_alpha": 1.5}, "wqmix_alpha"),
-                                            ({"qplex_heads": 0}, "qplex_heads"), ({"lambda_opt": -1.0}, "lambda_opt")])
+@pytest.mark.parametrize("changes, field", [({"wqmix_alpha": 0.0}, "wqmix_alpha"),
+                                            ({"wqmix_alpha": 1.5}, "wqmix_alpha"), ({"qplex_heads": 0}, "qplex_heads"),
+                                            ({"lambda_opt": -1.0}, "lambda_opt")])
 def test_bad_successor_fields_name_the_field(changes, field):
     with pytest.raises(ValueError, match=field):
         marl_trl.default_config("qplex", **changes)
