@@ -118,3 +118,12 @@ def test_successors_train_checkpoint_and_resume(name, agent_net, tmp_path):
 def test_bad_successor_fields_name_the_field(changes, field):
     with pytest.raises(ValueError, match=field):
         marl_trl.default_config("qplex", **changes)
+
+
+def test_cli_trains_a_successor_with_gru_agents(capsys):
+    from marl_trl.cli import main as cli_main
+
+    assert cli_main(["train", "qtran", "--env", "memory", "--frames", "192", "--num-envs", "16", "--set",
+                     "agent_net=gru", "--set", "frames_per_batch=96", "--set", "batch_size=48", "--set",
+                     "updates_per_batch=2", "--eval-episodes", "4", "--no-progress", "--logger", "none"]) == 0
+    assert '"frames": 192' in capsys.readouterr().out
