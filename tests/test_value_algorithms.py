@@ -56,7 +56,7 @@ def max_diff(a, b) -> float:
 
 def test_value_algorithms_are_registered():
     assert {"iql", "vdn", "qmix"} <= set(list_algorithms())
-    assert VALUE_ALGORITHMS == ["iql", "qmix", "vdn"]
+    assert VALUE_ALGORITHMS == ["cw_qmix", "iql", "ow_qmix", "qmix", "qplex", "qtran", "vdn"]
     for name in VALUE_ALGORITHMS:
         spec = ALGORITHMS[name]
         assert spec.action_spaces == {"discrete"} and not spec.on_policy and not spec.multi_group
@@ -75,7 +75,9 @@ def test_loss_is_finite_and_reaches_every_parameter(name):
     assert batch.batch_size == torch.Size([4 * 5])
     out = parts.loss(batch)
     loss_keys = [k for k in out.keys() if k.startswith("loss")]
-    assert loss_keys == list(parts.loss_keys) == ["loss"]
+    assert loss_keys == list(parts.loss_keys)
+    assert loss_keys == {"qtran": ["loss_td", "loss_opt", "loss_nopt"], "ow_qmix": ["loss_central", "loss_qmix"],
+                         "cw_qmix": ["loss_central", "loss_qmix"]}.get(name, ["loss"])
     total = sum_losses(out, parts.loss_keys)
     assert total.shape == () and torch.isfinite(total)
     total.backward()
@@ -85,7 +87,8 @@ def test_loss_is_finite_and_reaches_every_parameter(name):
         assert p.grad is not None, f"{name}: no gradient reached {n}"
         assert torch.isfinite(p.grad).all(), f"{name}: non-finite gradient in {n}"
     assert any(p.grad.abs().sum() > 0 for _, p in named)
-    assert "td_error" in batch.keys()  # written for prioritised replay
+    if name in ("iql", "qmix", "vdn"):  # TorchRL's DQNLoss / QMixerLoss
+        assert "td_error" in batch.keys()  # written for prioritised replay
 
 
 @pytest.mark.parametrize("name", VALUE_ALGORITHMS)

@@ -3,12 +3,13 @@
 - :mod:`.parts` — the contract every builder returns (``AlgorithmParts``, ``AlgorithmSpec``) and shared pieces.
 - :mod:`.groups` — per-group plans and fixed policies.
 - :mod:`.registry` — the explicit ``ALGORITHMS`` dict, compatibility checks, ``build``.
-- :mod:`.value` (IQL, VDN, QMIX), :mod:`.mappo` (MAPPO, IPPO), :mod:`.maddpg` (MADDPG, IDDPG): one family each,
-  its config beside its builders.
+- :mod:`.value` (IQL, VDN, QMIX), :mod:`.successors` (QPLEX, QTRAN, OW-/CW-QMIX, on the value family's config and
+  agents), :mod:`.mappo` (MAPPO, IPPO), :mod:`.maddpg` (MADDPG, IDDPG): one family each, its config beside its
+  builders.
 
 >>> from marl_trl.algorithms import list_algorithms
 >>> list_algorithms()
-['iddpg', 'ippo', 'iql', 'maddpg', 'mappo', 'qmix', 'vdn']
+['cw_qmix', 'iddpg', 'ippo', 'iql', 'maddpg', 'mappo', 'ow_qmix', 'qmix', 'qplex', 'qtran', 'vdn']
 """
 
 from ..models import AgentIdEncoder, AgentNet, CentralNet, GumbelSoftmaxAction
