@@ -108,7 +108,8 @@ class ValueConfig(ConfigBase, RecurrentFields):
     # TD(lambda) targets over replayed sequences (TorchRL's TDLambda estimator; pymarl2's QMIX: 0.6); None is TD(0).
     # Any lambda replays sequences (seq_len steps), also for MLP agents.
     td_lambda: float | None = None
-    # double Q-learning: the next action by the online agents, its value by the target agents (and mixer)
+    # double Q-learning for IQL/VDN/QMIX: the next action by the online agents, its value by the target agents (and
+    # mixer). The successors fix their own: QPLEX and Weighted QMIX take the online agents' action, QTRAN the target's
     double_q: bool = False
     # standardise the (team) reward with running mean/std before storing it (pymarl's standardise_rewards)
     standardise_rewards: bool = False
