@@ -312,6 +312,7 @@ def markdown(meta: dict, summary: dict) -> str:
                 L.append(f"| {st} | {q[0, 0]:.2f}, {q[0, 1]:.2f} | {q[1, 0]:.2f}, {q[1, 1]:.2f} |")
             L.append("")
     titles = {"qtran": "QTRAN's non-monotonic matrix game (Son et al. 2019, Table 1)",
+              "qplex": "QPLEX's harder matrix game (Wang et al. 2021: two decoy optima of 6)",
               "climbing": "Climbing game (Claus & Boutilier 1998)", "penalty": "Penalty game (k = -100)"}
     for game in MATRIX_GAMES:
         if game not in summary:
@@ -325,9 +326,10 @@ def markdown(meta: dict, summary: dict) -> str:
             L.append(f"| {name.upper()} | {per} | {e['reach_optimum']}/{e['seeds']} |")
         L.append("")
         cols = [("payoff", payoff)]
-        for name in ("vdn", "qmix"):
+        for name in ("vdn", "qmix", *SUCCESSORS):
             if name in g:
-                cols.append((f"{name.upper()} Q_tot", np.array(g[name]["q_tot_mean"])))
+                label = "Q_jt" if name == "qtran" else "Q_tot"
+                cols.append((f"{name.upper()} {label}", np.array(g[name]["q_tot_mean"])))
         if "vdn" in g:
             cols.append(("additive LS fit", np.array(g["vdn"]["additive_fit_mean"])))
         L += md_matrix(cols)
@@ -377,6 +379,8 @@ def main(argv: list[str] | None = None) -> dict:
             results[game][name] = runs
             timings[(game, name)] = time.perf_counter() - t0
             print(f"{game:9s} {name:5s} {timings[(game, name)]:6.1f} s", flush=True)
+            args.out.mkdir(parents=True, exist_ok=True)  # the raw runs so far, should the report fail
+            (args.out / "matrix_games.partial.json").write_text(json.dumps(results))
     total = time.perf_counter() - start
 
     recipe_text = ", ".join(f"{k}={v}" for k, v in RECIPE.items() if k not in ("eps_init", "eps_end"))
