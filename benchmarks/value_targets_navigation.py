@@ -1,0 +1,46 @@
+"""One value-based run on navigation ``observe_agents=True`` under the held-out protocol, for the ablations of issue 10
+(GRU agents, TD(lambda), double Q, QPLEX against QMIX).
+
+The base recipe is the ``value_navigation`` one of ``marl_trl/presets.toml`` (64 envs, gamma 0.97, lr 1e-3, batch 512,
+128x128 agents) with 1,600 frames per batch (64 whole 25-step episodes, so GRU sequences are whole episodes) and
+200,000 frames; ``CONFIG`` (JSON) overrides it. Appends one JSON line to
+``benchmarks/results/value_targets_navigation.jsonl`` (held-out normalized score on 2,000 episodes, return, wall time,
+the periodic evaluations' scores).
+
+    python benchmarks/value_targets_navigation.py qmix-gru-lambda-dq qmix '{"agent_net": "gru", "td_lambda": 0.6,
+        "double_q": true}' 0
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+import marl_trl
+
+OUT = Path(__file__).resolve().parent / "results" / "value_targets_navigation.jsonl"
+BASE = dict(num_envs=64, frames_per_batch=1600, gamma=0.97, lr=1e-3, batch_size=512, hidden_sizes=(128, 128),
+            total_frames=200_000)
+
+
+def main(label: str, algorithm: str, config: str = "{}", seed: str = "0") -> dict:
+    torch.set_num_threads(1)
+    overrides = json.loads(config)
+    t = time.time()
+    r = marl_trl.train(algorithm, env="navigation", env_kwargs={"observe_agents": True}, seed=int(seed),
+                       progress=False, logger=None, preset=None, **{**BASE, **overrides})
+    out = {"label": label, "algo": algorithm, "kw": overrides, "seed": int(seed), "score": r.normalized_score,
+           "return": r.eval_return, "wall_s": time.time() - t,
+           "curve": [round(h["eval/normalized_score"], 3) for h in r.history if "eval/normalized_score" in h]}
+    print(json.dumps(out))
+    with OUT.open("a") as f:
+        f.write(json.dumps(out) + "\n")
+    return out
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
