@@ -73,16 +73,14 @@ from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 from ..config import LOSS_FUNCTIONS, ConfigBase, RecurrentFields
 from ..environments import group_map
 from ..models import AgentStateNet, CentralNet, Denormalized
-from ..recurrent import SequenceChunks
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
 from .parts import (
     AlgorithmParts,
     AlgorithmSpec,
-    Chain,
     action_space_of,
     agent_net,
+    in_sequences,
     recurrent_agent_module,
-    sequence_length,
 )
 
 __all__ = ["SPECS", "ComputeAdvantages", "PPOConfig", "build_ippo", "build_mappo", "make_ppo_actor"]
@@ -254,10 +252,8 @@ def _build_ppo(env: EnvBase, cfg: PPOConfig, default: str) -> AlgorithmParts:
         losses[g] = _make_loss(env, g, cfg, algorithm, actor)
     policy = TensorDictSequential(*policies)
     # stochastic under the collector's ExplorationType.RANDOM, greedy under DETERMINISTIC: one policy serves both
-    seq_len = sequence_length(env, cfg)
-    process_batch = ComputeAdvantages(losses)  # on the [n_envs, T] batch, then (GRU actors) into sequences
-    if seq_len is not None:
-        process_batch = Chain(process_batch, SequenceChunks(seq_len))
+    # advantages on the [n_envs, T] batch, then (GRU actors) into sequences
+    process_batch, seq_len = in_sequences(ComputeAdvantages(losses), env, cfg)
     return AlgorithmParts(loss=losses, policy=policy, exploration_policy=policy, process_batch=process_batch,
                           on_policy=True, loss_keys=("loss_objective", "loss_critic", "loss_entropy"),
                           seq_len=seq_len)

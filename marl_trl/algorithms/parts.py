@@ -23,10 +23,10 @@ from torchrl.objectives import LossModule
 from ..config import OPTIMIZERS
 from ..environments import episode_limit
 from ..models import AgentNet, MultiAgentGRU
-from ..recurrent import MultiAgentGRUModule
+from ..recurrent import MultiAgentGRUModule, SequenceChunks
 
 __all__ = ["AlgorithmParts", "AlgorithmSpec", "Chain", "ScheduleGroup", "UpdaterGroup", "action_space_of", "agent_net",
-           "identity", "make_optimizer", "recurrent_agent_module", "sequence_length", "sum_losses"]
+           "identity", "in_sequences", "make_optimizer", "recurrent_agent_module", "sequence_length", "sum_losses"]
 
 
 def identity(tensordict: TensorDictBase) -> TensorDictBase:
@@ -240,6 +240,15 @@ def sequence_length(env: EnvBase, cfg: Any) -> int | None:
                          f"no episode limit; set seq_len (sequences of that many steps, which start from the hidden "
                          f"state stored at collection) or cap the episodes (train(..., max_episode_steps=N)).")
     return limit
+
+
+def in_sequences(process_batch: Callable, env: EnvBase, cfg: Any) -> tuple[Callable, int | None]:
+    """``(process_batch, seq_len)`` for a config: unchanged and ``None`` when it learns from transitions, else
+    ``process_batch`` followed by :class:`~marl_trl.recurrent.SequenceChunks` (``[*E, T]`` -> ``[N, seq_len]``)."""
+    seq_len = sequence_length(env, cfg)
+    if seq_len is None:
+        return process_batch, None
+    return Chain(process_batch, SequenceChunks(seq_len)), seq_len
 
 
 def recurrent_agent_module(cfg: Any, env: EnvBase, group: str, in_features: int, n_outputs: int,

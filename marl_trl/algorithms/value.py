@@ -59,9 +59,8 @@ from torchrl.objectives.utils import distance_loss
 from ..config import LOSS_FUNCTIONS, ConfigBase, RecurrentFields
 from ..environments import group_map
 from ..models import AgentIdEncoder
-from ..recurrent import SequenceChunks
 from ..transforms import GroupDoneFlags, NStepReturns, StandardiseRewards, TeamReward
-from .parts import AlgorithmParts, AlgorithmSpec, Chain, recurrent_agent_module, sequence_length
+from .parts import AlgorithmParts, AlgorithmSpec, in_sequences, recurrent_agent_module
 
 log = logging.getLogger(__name__)
 
@@ -211,9 +210,7 @@ def _parts(loss, policy, egreedy, cfg: ValueConfig, process_batch, env: EnvBase,
         # a submodule of the loss, so checkpoints (the loss's state_dict) keep its running statistics
         loss.reward_standardiser = StandardiseRewards(reward_key)
         process_batch = Compose(process_batch, loss.reward_standardiser)
-    seq_len = sequence_length(env, cfg)
-    if seq_len is not None:
-        process_batch = Chain(process_batch, SequenceChunks(seq_len))  # [*E, T] -> sequences [N, seq_len]
+    process_batch, seq_len = in_sequences(process_batch, env, cfg)
     return AlgorithmParts(loss=loss, policy=policy, exploration_policy=TensorDictSequential(policy, egreedy),
                           target_updater=make_target_updater(loss, cfg), exploration_module=egreedy,
                           on_policy=False, process_batch=process_batch, loss_keys=loss_keys, seq_len=seq_len)
