@@ -4,6 +4,7 @@ end-to-end with MLP and GRU agents (checkpoint and resume)."""
 from __future__ import annotations
 
 import itertools
+import warnings
 
 import pytest
 import torch
@@ -127,3 +128,14 @@ def test_cli_trains_a_successor_with_gru_agents(capsys):
                      "agent_net=gru", "--set", "frames_per_batch=96", "--set", "batch_size=48", "--set",
                      "updates_per_batch=2", "--eval-episodes", "4", "--no-progress", "--logger", "none"]) == 0
     assert '"frames": 192' in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", marl_trl.list_algorithms())
+def test_building_a_loss_warns_about_nothing(name):
+    """TorchRL warns for every functional network a loss class does not declare; a user should see none."""
+    env = envs.make_env("navigation", num_envs=4, seed=0, **({"continuous_actions": True} if name in (
+        "maddpg", "iddpg") else {}))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        build(name, env, hidden_sizes=(8,))
+    assert [str(w.message) for w in caught if "annotations" in str(w.message)] == []

@@ -47,7 +47,7 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
@@ -97,6 +97,10 @@ class JointQLoss(LossModule):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
+    # the functional networks (TorchRL's convert_to_functional wants them declared)
+    local_value_network: nn.Module
+    local_value_network_params: TensorDictParams
+    target_local_value_network_params: TensorDictParams
     default_value_estimator = ValueEstimators.TD0
     SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0, ValueEstimators.TDLambda)
 
@@ -174,6 +178,10 @@ class QPLEXLoss(JointQLoss):
         n_actions: actions per agent.
     """
 
+    mixer: nn.Module
+    mixer_params: TensorDictParams
+    target_mixer_params: TensorDictParams
+
     def __init__(self, local_value_network: TensorDictModule, mixer: QPLEXMixer, n_actions: int, *,
                  loss_function: str = "l2") -> None:
         super().__init__(local_value_network, n_actions, {"mixer": mixer}, loss_function=loss_function)
@@ -209,6 +217,13 @@ class QTRANLoss(JointQLoss):
     only through ``L_opt``/``L_nopt``: ``Σ_i Q_i`` must equal ``Q_jt − V_jt`` at the greedy joint action and lie above
     it elsewhere, which makes the decentralised greedy action the joint ``Q_jt``'s.
     """
+
+    joint_value: nn.Module
+    joint_value_params: TensorDictParams
+    target_joint_value_params: TensorDictParams
+    state_value: nn.Module
+    state_value_params: TensorDictParams
+    target_state_value_params: TensorDictParams
 
     def __init__(self, local_value_network: TensorDictModule, joint_value: JointActionValue, state_value: StateValue,
                  n_actions: int, *, lambda_opt: float = 1.0, lambda_nopt: float = 1.0,
@@ -255,6 +270,16 @@ class WeightedQMIXLoss(JointQLoss):
             ``action_value`` under ``central_key``.
         central_mixer: a :class:`~marl_trl.mixers.CentralMixer`.
     """
+
+    mixer: nn.Module
+    mixer_params: TensorDictParams
+    target_mixer_params: TensorDictParams
+    central_network: nn.Module
+    central_network_params: TensorDictParams
+    target_central_network_params: TensorDictParams
+    central_mixer: nn.Module
+    central_mixer_params: TensorDictParams
+    target_central_mixer_params: TensorDictParams
 
     WEIGHTINGS = ("optimistic", "central")
 
