@@ -56,7 +56,7 @@ __all__ = ["TIMING_KEYS", "TrainResult", "train"]
 log = logging.getLogger(__name__)
 
 #: keys of a history record that depend on the machine's speed (left out when comparing runs)
-TIMING_KEYS = ("wall_time", "fps", "collect_fps")
+TIMING_KEYS = ("wall_time", "fps", "collect_fps", "perf/fps", "perf/collect_fps")
 
 
 

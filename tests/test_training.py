@@ -40,7 +40,7 @@ def loss_terms(record: dict) -> dict:
 
 
 def strip_timing(history):
-    return [{k: v for k, v in h.items() if k not in TIMING_KEYS and not k.startswith("perf/")} for h in history]
+    return [{k: v for k, v in h.items() if k not in TIMING_KEYS} for h in history]
 
 
 class Snapshot:

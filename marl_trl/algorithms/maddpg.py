@@ -74,7 +74,8 @@ from ..transforms import GroupDoneFlags
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
 from .parts import AlgorithmParts, AlgorithmSpec, ScheduleGroup, UpdaterGroup, action_space_of, agent_net
 
-__all__ = ["SPECS", "DDPGConfig", "GroupOUNoise", "JointDDPGLoss", "build_iddpg", "build_maddpg", "make_ddpg_actor"]
+__all__ = ["SPECS", "DDPGConfig", "GroupOUNoise", "JointDDPGLoss", "build_iddpg", "build_maddpg", "make_critic",
+           "make_ddpg_actor"]
 
 _DISCRETE_MODES = ("gumbel", "none")
 _NOISES = ("gaussian", "ou")
@@ -171,36 +172,49 @@ def make_ddpg_actor(env: EnvBase, group: str, cfg: DDPGConfig) -> TensorDictSequ
                                                   spec=spec))
 
 
-def _make_critic(env: EnvBase, group: str, cfg: DDPGConfig, centralised: bool,
-                 others: tuple[str, ...] = ()) -> TensorDictModule:
-    """The critic of ``group``: per agent ``Q_i(o_i, a_i)`` (IDDPG) or centralised ``Q_i(x, a_1..a_n)`` (MADDPG),
-    where ``x`` is the root ``"state"`` (else the group's joint observation) and the actions are the group's own
-    plus, stored as the env takes them, those of the groups in ``others``."""
+def make_critic(env: EnvBase, group: str, cfg, centralised: bool, others: tuple[str, ...] = (), *,
+                own_action: bool = True) -> TensorDictModule:
+    """The critic of ``group``: per agent (IDDPG, ISAC) or centralised (MADDPG, MASAC), where the centralised input
+    ``x`` is the root ``"state"`` (else the group's joint observation) plus, stored as the env takes them, the actions
+    of the groups in ``others``.
+
+    ``own_action=True``: ``Q_i(o_i, a_i)`` / ``Q_i(x, a_1..a_n)`` ``[*B, n, 1]`` at ``(group, "state_action_value")``
+    (the group's discrete actions read as one-hots). ``own_action=False`` (discrete SAC): the values of every action of
+    agent ``i``, ``Q_i(o_i, ·)`` / ``Q_i(x, ·)`` ``[*B, n, A]`` at ``(group, "action_value")``.
+
+    >>> import envs
+    >>> env = envs.make_env("navigation", num_envs=2, seed=0)
+    >>> make_critic(env, "agents", DDPGConfig(hidden_sizes=(8,)), True, own_action=False)(env.reset())[
+    ...     "agents", "action_value"].shape
+    torch.Size([2, 3, 5])
+    """
     obs_dim = env.full_observation_spec_unbatched[group, "observation"].shape[-1]
     spec = env.full_action_spec_unbatched[group, "action"]
     n_agents = spec.shape[0]
     act_key = _critic_action_key(env, group)
     act_dim = spec.space.n if act_key[1] == "action_onehot" else spec.shape[-1]
+    out_key, n_out = ((group, "state_action_value"), 1) if own_action else ((group, "action_value"), act_dim)
+    own = [act_key] if own_action else []
     if not centralised:
-        net = agent_net(cfg, env, obs_dim + act_dim, 1, n_agents)
-        return TensorDictModule(net, in_keys=[(group, "observation"), act_key],
-                                out_keys=[(group, "state_action_value")])  # [*B, n, 1]
+        net = agent_net(cfg, env, obs_dim + (act_dim if own_action else 0), n_out, n_agents)
+        return TensorDictModule(net, in_keys=[(group, "observation"), *own], out_keys=[out_key])  # [*B, n, n_out]
     if "state" in env.full_observation_spec.keys():
         x_key, x_dim, per_agent = "state", env.full_observation_spec_unbatched["state"].shape[-1], False
     else:  # no global state: the group's joint observation
         x_key, x_dim, per_agent = (group, "observation"), n_agents * obs_dim, True
-    in_keys, in_dim, classes = [x_key, act_key], x_dim + n_agents * act_dim, [None, None]
+    in_keys, in_dim = [x_key, *own], x_dim + (n_agents * act_dim if own_action else 0)
+    classes = [None] * len(in_keys)
     for h in others:
         h_spec = env.full_action_spec_unbatched[h, "action"]
         discrete = action_space_of(h_spec) == "discrete"
         in_keys.append((h, "action"))
         in_dim += h_spec.shape[0] * (h_spec.space.n if discrete else h_spec.shape[-1])
         classes.append(h_spec.space.n if discrete else None)
-    net = CentralNet(in_dim, n_agents, agent_inputs=(per_agent, *[True] * (len(in_keys) - 1)),
+    net = CentralNet(in_dim, n_agents, n_out, agent_inputs=(per_agent, *[True] * (len(in_keys) - 1)),
                      hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
     if any(k is not None for k in classes):
         net = OneHotActions(net, tuple(classes))
-    return TensorDictModule(net, in_keys=in_keys, out_keys=[(group, "state_action_value")])  # [*B, n, 1]
+    return TensorDictModule(net, in_keys=in_keys, out_keys=[out_key])  # [*B, n, n_out]
 
 
 class JointDDPGLoss(DDPGLoss):
@@ -306,7 +320,7 @@ def _build_ddpg(env: EnvBase, cfg: DDPGConfig, default: str) -> AlgorithmParts:
         centralised = algorithm == "maddpg"
         others = tuple(h for h in plan if h != g) if centralised and cfg.critic_actions == "all" else ()
         loss_cls = JointDDPGLoss if others else DDPGLoss
-        loss = loss_cls(actor, _make_critic(env, g, cfg, centralised, others), loss_function=cfg.loss_function,
+        loss = loss_cls(actor, make_critic(env, g, cfg, centralised, others), loss_function=cfg.loss_function,
                         delay_actor=True, delay_value=True)
         if (g, "logits") in drop:
             # LossModule.forward runs under its deterministic_sampling_mode (DETERMINISTIC by default), where the
