@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 import torch
-from results_io import machine, save  # benchmarks/ is on sys.path
+from results_io import machine, patched, save  # benchmarks/ is on sys.path
 
 import marl_trl
 from marl_trl.presets import RECIPES
@@ -160,16 +160,12 @@ def profile_iteration(iterations: int, seed: int = 0) -> dict:
     patches = [(BatchedCore, "step", "core"), (BatchedCore, "reset", "core"),
                (MultiAgentCoreEnv, "_step", "env"), (MultiAgentCoreEnv, "_reset", "env"),
                (ComputeAdvantages, "__call__", "gae"), (training, "update", "update")]
-    saved = []
-    for owner, attr, name in patches:
-        saved.append((owner, attr, owner.__dict__.get(attr)))
-        setattr(owner, attr, timers.wrap(name, getattr(owner, attr)))
+    replacements = [(owner, attr, timers.wrap(name, getattr(owner, attr))) for owner, attr, name in patches]
     # the actor's forward without gradients: the collector's policy calls (the losses run with gradients)
-    saved.append((ProbabilisticActor, "forward", ProbabilisticActor.__dict__.get("forward")))
-    ProbabilisticActor.forward = timers.wrap("policy", ProbabilisticActor.forward,
-                                             when=lambda: not torch.is_grad_enabled())
+    replacements.append((ProbabilisticActor, "forward", timers.wrap("policy", ProbabilisticActor.forward,
+                                                                    when=lambda: not torch.is_grad_enabled())))
     snaps: list[dict] = []
-    try:
+    with patched(replacements):
         frames = iterations * PPO_FAST["frames_per_batch"]
         start = time.perf_counter()
         result = marl_trl.train("mappo", env="navigation", seed=seed, total_frames=frames, progress=False,
@@ -177,12 +173,6 @@ def profile_iteration(iterations: int, seed: int = 0) -> dict:
                                 callback=lambda rec, run: snaps.append(timers.snapshot()),
                                 **PPO_FAST)
         total = time.perf_counter() - start
-    finally:
-        for owner, attr, original in saved:
-            if original is None:
-                delattr(owner, attr)
-            else:
-                setattr(owner, attr, original)
     hist = result.history
     # counters between callback k-1 and k belong to iteration k (0-based); skip the first and the last (eval)
     keep = range(1, len(hist) - 1)

@@ -20,7 +20,7 @@ from collections import defaultdict
 from contextlib import contextmanager
 
 import torch
-from results_io import RESULTS, machine, save  # benchmarks/ is on sys.path
+from results_io import RESULTS, machine, patched, save  # benchmarks/ is on sys.path
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import TargetNetUpdater
@@ -58,17 +58,8 @@ def timers():
                (torch.Tensor, "backward", "backward", None), (torch.nn.utils, "clip_grad_norm_", "clip", None),
                (torch.optim.Adam, "step", "optimiser", None), (torch.optim.RMSprop, "step", "optimiser", None),
                (TargetNetUpdater, "step", "target", None), (training, "update", "update", None)]
-    saved = [(obj, name, obj.__dict__.get(name)) for obj, name, _, _ in patches]
-    try:
-        for obj, name, phase, guard in patches:
-            setattr(obj, name, timed(phase, getattr(obj, name), guard))
+    with patched([(obj, name, timed(phase, getattr(obj, name), guard)) for obj, name, phase, guard in patches]):
         yield spent
-    finally:
-        for obj, name, original in saved:
-            if original is None:
-                delattr(obj, name)
-            else:
-                setattr(obj, name, original)
 
 
 def cell(algorithm: str, batch_size: int, agent_net: str, batches: int, updates: int, seed: int = 0) -> dict:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -39,3 +40,20 @@ def save(name: str, data: dict, md: str | None = None, out: Path = RESULTS) -> P
 def load_rows(names: list[str], out: Path = RESULTS) -> list[dict]:
     """The ``"rows"`` of ``out/<name>.json`` for every name, in order (to merge runs split over processes)."""
     return [row for name in names for row in json.loads((Path(out) / f"{name}.json").read_text())["rows"]]
+
+
+@contextmanager
+def patched(replacements):
+    """Set ``owner.attr = value`` for every ``(owner, attr, value)`` (timers around a run's calls) and put every
+    original back on exit, also when the run raises."""
+    saved = [(owner, attr, owner.__dict__.get(attr)) for owner, attr, _ in replacements]
+    try:
+        for owner, attr, value in replacements:
+            setattr(owner, attr, value)
+        yield
+    finally:
+        for owner, attr, original in reversed(saved):
+            if original is None:
+                delattr(owner, attr)
+            else:
+                setattr(owner, attr, original)

@@ -36,7 +36,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 CURVES = RESULTS / "actor_critic_curves"
 
 #: the measured recipes (marl_trl/presets.py says what each setting bought)
-PPO_FAST, DDPG_FAST = RECIPES["ppo_fast"], RECIPES["ddpg_fast"]
+PPO_FAST, DDPG_FAST, SAC_FAST = RECIPES["ppo_fast"], RECIPES["ddpg_fast"], RECIPES["sac_fast"]
 #: independent learners on the one-shot prisoner's dilemma: separate networks, no agent id, one step per episode
 PD = dict(num_envs=500, frames_per_batch=500, minibatch_size=500, num_epochs=10, share_params=False, agent_id=False,
           lr=1e-3)
@@ -59,6 +59,10 @@ RUNS: dict[str, tuple] = {
     "tag-mappo-selfplay": ("mappo", "simple_tag", {}, PPO_FAST, (96_000, 1_000_000)),
     "tag-maddpg-vs-random": ({"adversaries": "maddpg", "agents": "random"}, "simple_tag", {}, DDPG_FAST,
                              (40_000, 400_000)),
+    "navc-obs-masac": ("masac", "navigation", {"continuous_actions": True, "observe_agents": True}, SAC_FAST,
+                       (40_000, 400_000)),
+    "tag-masac-vs-random": ({"adversaries": "masac", "agents": "random"}, "simple_tag", {}, SAC_FAST,
+                            (40_000, 400_000)),
     "pd-ippo": ("ippo", "matrix", {"preset": "prisoners_dilemma"}, PD, (25_000, 200_000)),
 }
 CATCH_REWARD = 10.0  # simple_tag: every adversary gets +10 per adversary/prey contact per step

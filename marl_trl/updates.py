@@ -27,6 +27,10 @@ def make_replay_buffer(parts: AlgorithmParts, device="cpu") -> TensorDictReplayB
                                   batch_size=max(1, cfg.batch_size // length))
 
 
+#: scalars a loss returns beside its terms that the history logs too (SAC's entropy coefficient and entropy)
+_LOGGED_SCALARS = ("alpha", "entropy")
+
+
 def _check_finite(loss_td: TensorDictBase, iteration: int, algorithm: str) -> None:
     for k, v in loss_td.items():
         if isinstance(k, str) and k.startswith("loss") and not torch.isfinite(v).all():
@@ -78,7 +82,7 @@ def _gradient_step(run: RunState, sample: TensorDictBase, totals: dict) -> None:
         _check_finite(loss_td, run.iteration, f"{parts.name}{'/' + g if g else ''}")
         losses.append(sum_losses(loss_td, parts.loss_keys))
         for k, v in loss_td.items():
-            if isinstance(k, str) and k.startswith("loss"):
+            if isinstance(k, str) and (k.startswith("loss") or k in _LOGGED_SCALARS):
                 name = f"{k}/{g}" if g else k
                 totals[name] = totals.get(name, 0.0) + float(v.detach())
     run.optimizer.zero_grad(set_to_none=True)

@@ -84,13 +84,21 @@ def cell(algorithm: str, label: str, tmp_path) -> str:
 
 #: the cells refused on purpose: (algorithm family, env) pairs whose layout the algorithm cannot train
 VALUE = ("cw_qmix", "iql", "ow_qmix", "qmix", "qplex", "qtran", "vdn")
+#: the algorithms that train one group with discrete actions (a team value or a counterfactual critic)
+ONE_DISCRETE_GROUP = (*VALUE, "coma")
 #: QMIX's successors build on the value family's agents, data processing and env handling (``make_q_policy``,
 #: ``team_parts``, the same checks); they run on one env of each kind (ours, VMAS, PettingZoo, a batched TorchRL
 #: env, and one refusal of each reason) rather than on all of them, to keep the default suite short
 SUCCESSOR_ENVS = ("navigation", "memory", "vmas-navigation", "pettingzoo-simple_spread", "serial-lbforaging",
                   "simple_tag", "navigation-continuous")
-CELLS = [(a, label) for a in marl_trl.list_algorithms() for label in ENVS
-         if a not in ("cw_qmix", "ow_qmix", "qplex", "qtran") or label in SUCCESSOR_ENVS]
+#: MASAC/ISAC reuse MADDPG's critics and group handling, COMA the MAPPO actor: they too run on one env of each kind
+SAC_ENVS = ("navigation", "navigation-continuous", "vmas-navigation-continuous", "pettingzoo-simple_tag",
+            "simple_tag", "serial-lbforaging")
+COMA_ENVS = ("navigation", "vmas-navigation", "pettingzoo-simple_spread", "parallel-lbforaging", "simple_tag",
+             "navigation-continuous")
+SUBSETS = {**dict.fromkeys(("cw_qmix", "ow_qmix", "qplex", "qtran"), SUCCESSOR_ENVS),
+           **dict.fromkeys(("isac", "masac"), SAC_ENVS), "coma": COMA_ENVS}
+CELLS = [(a, label) for a in marl_trl.list_algorithms() for label in ENVS if label in SUBSETS.get(a, ENVS)]
 MULTI_GROUP = ("simple_tag", "pettingzoo-simple_tag")
 CONTINUOUS = ("navigation-continuous", "vmas-navigation-continuous")
 
@@ -100,9 +108,9 @@ def test_every_algorithm_trains_or_is_refused_before_training(algorithm, label, 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         outcome = cell(algorithm, label, tmp_path)
-    if algorithm in VALUE and label in MULTI_GROUP:
+    if algorithm in ONE_DISCRETE_GROUP and label in MULTI_GROUP:
         assert "single agent group" in outcome and "algorithms that handle several groups" in outcome
-    elif algorithm in VALUE and label in CONTINUOUS:
+    elif algorithm in ONE_DISCRETE_GROUP and label in CONTINUOUS:
         assert "has continuous actions" in outcome and "algorithms that fit: ['iddpg', 'ippo'" in outcome
     else:
         assert outcome == "ok"

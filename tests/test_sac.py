@@ -39,6 +39,11 @@ def test_critics_read_state_or_observation_and_the_entropy_target_is_per_agent(n
     assert out["loss_actor"].shape == ()
 
 
+def test_a_given_target_entropy_replaces_the_continuous_heuristic():
+    env = envs.make_env("navigation", num_envs=4, seed=0, continuous_actions=True)
+    assert float(build("isac", env, hidden_sizes=(8,), target_entropy=-5.0).loss["agents"].target_entropy) == -5.0
+
+
 def test_discrete_actor_loss_is_the_expected_soft_value_over_every_agent():
     """``E_i Σ_a π_i(a) (α log π_i(a) − min_k Q_k,i(s, a))`` over a batch with several batch dims and 3 agents."""
     torch.manual_seed(0)
@@ -89,6 +94,7 @@ def test_continuous_masac_with_two_learning_groups_wires_each_others_actors():
     ("alpha_init", 0.0, "alpha_init must be a finite number > 0"),
     ("discrete_target_entropy_weight", 1.5, r"discrete_target_entropy_weight must be a number in \[0, 1\]"),
     ("num_qvalue_nets", 0, "num_qvalue_nets must be an int >= 1"),
+    ("target_entropy", float("nan"), "target_entropy must be a finite number or None"),
     ("critic_actions", "some", "critic_actions must be one of"),
     ("group_algorithms", {"agents": "maddpg"}, "this config trains"),
 ])

@@ -81,7 +81,9 @@ class SACConfig(ConfigBase):
     num_qvalue_nets: int = 2  # twin critics: the target and the actor use their minimum
     alpha_init: float = 0.2  # initial entropy coefficient
     fixed_alpha: bool = False  # True: alpha stays alpha_init (no entropy tuning)
-    # discrete groups: target entropy = weight * log(n_actions) per agent (continuous: -action_dim per agent)
+    # continuous groups: the target entropy per agent; None = -action_dim (SAC's heuristic)
+    target_entropy: float | None = None
+    # discrete groups: target entropy = weight * log(n_actions) per agent
     discrete_target_entropy_weight: float = 0.2
     # MASAC with several groups: "all": the critic also reads every other group's actions; "group": only its own
     critic_actions: str = "all"
@@ -101,6 +103,7 @@ class SACConfig(ConfigBase):
         self.check_probabilities("gamma", "discrete_target_entropy_weight")
         self.check_number("tau", 0.0, 1.0, low_open=True)
         self.check_number("alpha_init", 0.0, low_open=True)
+        self.check_number("target_entropy", none_ok=True)
         self.check_bools("fixed_alpha")
         self.check_networks()
         self.check_not_above("batch_size", "buffer_size", "a sample cannot exceed the buffer")
@@ -140,7 +143,9 @@ class _NextActions:
     learning group's current actor, or its fixed policy's; ``next_actors`` maps ``h`` to a policy module. The
     builder fills it once every group's loss exists."""
 
-    next_actors: dict
+    def __init__(self, *args, next_actors: dict | None = None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.next_actors = dict(next_actors or {})
 
     def fill_next_actions(self, tensordict: TensorDictBase) -> None:
         nxt = tensordict.get("next")
@@ -152,10 +157,6 @@ class _NextActions:
 class JointSACLoss(_NextActions, SACLoss):
     """``SACLoss`` of one group whose centralised critics also read other groups' actions ``(h, "action")``."""
 
-    def __init__(self, *args, next_actors: dict | None = None, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.next_actors = dict(next_actors or {})
-
     def qvalue_v2_loss(self, tensordict: TensorDictBase):
         self.fill_next_actions(tensordict)
         return super().qvalue_v2_loss(tensordict)
@@ -163,10 +164,6 @@ class JointSACLoss(_NextActions, SACLoss):
 
 class JointDiscreteSACLoss(_NextActions, DiscreteSACLoss):
     """``DiscreteSACLoss`` of one group whose centralised critics also read other groups' actions."""
-
-    def __init__(self, *args, next_actors: dict | None = None, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.next_actors = dict(next_actors or {})
 
     def qvalue_loss(self, tensordict: TensorDictBase):
         self.fill_next_actions(tensordict)
@@ -186,7 +183,8 @@ def _make_loss(env: EnvBase, group: str, cfg: SACConfig, centralised: bool, othe
             target_entropy=cfg.discrete_target_entropy_weight * math.log(n), **common)
         loss.set_keys(action_value=(group, "action_value"))
     else:
-        loss = (JointSACLoss if others else SACLoss)(actor, critic, target_entropy=-float(spec.shape[-1]), **common)
+        target = -float(spec.shape[-1]) if cfg.target_entropy is None else float(cfg.target_entropy)
+        loss = (JointSACLoss if others else SACLoss)(actor, critic, target_entropy=target, **common)
         loss.set_keys(state_action_value=(group, "state_action_value"))
     loss.set_keys(action=(group, "action"), reward=(group, "reward"), done=(group, "done"),
                   terminated=(group, "terminated"), priority=(group, "td_error"))

@@ -24,7 +24,7 @@ from torchrl.envs import EnvBase
 from ..checkpoint import env_signature, load_checkpoint, load_losses
 from ..environments import group_map
 from ..presets import Preset, find_preset, get_preset
-from . import maddpg, mappo, masac, successors, value
+from . import coma, maddpg, mappo, masac, successors, value
 from .groups import FIXED_POLICIES, PlanEntry, checkpointable_plan, group_module, is_fixed
 from .parts import AlgorithmParts, AlgorithmSpec, action_space_of
 
@@ -34,7 +34,8 @@ __all__ = ["ALGORITHMS", "build", "check_compatible", "default_config", "get_spe
 
 #: name -> spec, in the order the families declare them; :func:`register_algorithm` adds more.
 ALGORITHMS: dict[str, AlgorithmSpec] = {s.name: s for s in (*value.SPECS, *successors.SPECS, *mappo.SPECS,
-                                                              *maddpg.SPECS, *masac.SPECS)}
+                                                              *maddpg.SPECS, *masac.SPECS,
+                                                              *coma.SPECS)}
 
 
 def register_algorithm(spec: AlgorithmSpec) -> AlgorithmSpec:
