@@ -182,7 +182,8 @@ def test_per_group_plans_mix_algorithms_of_one_family():
     ({"predators": "mappo"}, r"group\(s\) \['predators'\].*groups are \['adversaries', 'agents'\]"),
     ({"adversaries": "maddpg", "agents": "mappo"}, r"mixes maddpg with mappo.*same family: \['iddpg', 'maddpg'\]"),
     ({"adversaries": "random", "agents": "random"}, r"no learning group"),
-    ({"adversaries": "qmix"}, r"qmix trains every group alike.*\['iddpg', 'ippo', 'maddpg', 'mappo'\]"),
+    ({"adversaries": "qmix"},
+     r"qmix trains every group alike.*\['iddpg', 'ippo', 'isac', 'maddpg', 'mappo', 'masac'\]"),
     ({"adversaries": "mapo"}, r"group 'adversaries': unknown algorithm 'mapo'"),
 ])
 def test_bad_per_group_plans_name_the_group_and_what_fits(plan, match):
@@ -194,11 +195,13 @@ def test_bad_per_group_plans_name_the_group_and_what_fits(plan, match):
 def test_continuous_only_choice_on_discrete_actions_names_group_space_and_fits():
     env = envs.make_env("simple_tag", num_envs=2, seed=0)
     with pytest.raises(ValueError, match=r"discrete_actions='none'.*discrete_actions='gumbel'.*group 'adversaries' "
-                                         r"has discrete actions \(Categorical, 5 choices.*\['ippo', 'mappo'\]"):
+                                         r"has discrete actions \(Categorical, 5 choices.*"
+                                         r"\['ippo', 'isac', 'mappo', 'masac'\]"):
         build("maddpg", env, discrete_actions="none", **SMALL)
     build("maddpg", envs.make_env("simple_tag", num_envs=2, continuous_actions=True), discrete_actions="none",
           **SMALL)
-    with pytest.raises(ValueError, match=r"qmix trains a single agent group.*\['iddpg', 'ippo', 'maddpg', 'mappo'\]"):
+    with pytest.raises(ValueError, match=r"qmix trains a single agent group.*\['iddpg', 'ippo', 'isac', 'maddpg', "
+                                         r"'mappo', 'masac'\]"):
         check_compatible("qmix", env)
 
 

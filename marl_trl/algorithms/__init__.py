@@ -4,12 +4,13 @@
 - :mod:`.groups` — per-group plans and fixed policies.
 - :mod:`.registry` — the explicit ``ALGORITHMS`` dict, compatibility checks, ``build``.
 - :mod:`.value` (IQL, VDN, QMIX), :mod:`.successors` (QPLEX, QTRAN, OW-/CW-QMIX, on the value family's config and
-  agents), :mod:`.mappo` (MAPPO, IPPO), :mod:`.maddpg` (MADDPG, IDDPG): one family each, its config beside its
-  builders.
+  agents), :mod:`.mappo` (MAPPO, IPPO), :mod:`.maddpg` (MADDPG, IDDPG), :mod:`.masac` (MASAC, ISAC),
+  :mod:`.coma` (COMA): one family each, its config beside its builders.
 
 >>> from marl_trl.algorithms import list_algorithms
->>> list_algorithms()
-['cw_qmix', 'iddpg', 'ippo', 'iql', 'maddpg', 'mappo', 'ow_qmix', 'qmix', 'qplex', 'qtran', 'vdn']
+>>> list_algorithms()  # doctest: +NORMALIZE_WHITESPACE
+['coma', 'cw_qmix', 'iddpg', 'ippo', 'iql', 'isac', 'maddpg', 'mappo', 'masac', 'ow_qmix', 'qmix', 'qplex', 'qtran',
+ 'vdn']
 """
 
 from ..models import AgentIdEncoder, AgentNet, CentralNet, GumbelSoftmaxAction

@@ -4,8 +4,9 @@ check that refuses an env *before* anything is built, per-group plan resolution 
 modules here) and :func:`build`.
 
 >>> import envs
->>> list_algorithms()
-['cw_qmix', 'iddpg', 'ippo', 'iql', 'maddpg', 'mappo', 'ow_qmix', 'qmix', 'qplex', 'qtran', 'vdn']
+>>> list_algorithms()  # doctest: +NORMALIZE_WHITESPACE
+['coma', 'cw_qmix', 'iddpg', 'ippo', 'iql', 'isac', 'maddpg', 'mappo', 'masac', 'ow_qmix', 'qmix', 'qplex', 'qtran',
+ 'vdn']
 >>> parts = build("qmix", envs.make_env("navigation", num_envs=2, seed=0), hidden_sizes=(16,))
 >>> type(parts.loss).__name__, type(parts.target_updater).__name__, parts.on_policy
 ('QMixerLoss', 'SoftUpdate', False)
