@@ -47,7 +47,7 @@ lock: venv
 	$(PIP) install --quiet "$(UV_SPEC)"
 	echo "$(TORCH_SPEC)" > $(VENV)/torch-pin.txt
 	links="$${UV_FIND_LINKS:-$${PIP_FIND_LINKS:-}}"; if [ -n "$$links" ]; then export UV_FIND_LINKS="$$links"; fi; \
-	$(VENV)/bin/uv pip compile pyproject.toml --extra test --extra bench --python-version 3.11 \
+	$(VENV)/bin/uv pip compile pyproject.toml --extra test --extra bench --extra ray --python-version 3.11 \
 		--constraint $(VENV)/torch-pin.txt --custom-compile-command "make lock" --no-emit-find-links \
 		--no-emit-index-url --quiet --output-file $(LOCK)
 

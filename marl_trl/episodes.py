@@ -36,9 +36,9 @@ class RunningReturns:
     8
     """
 
-    def __init__(self, env: EnvBase) -> None:
+    def __init__(self, env: EnvBase, rows: int | None = None) -> None:
         self.groups = reward_groups(env)
-        self.rows = max(1, env.batch_size.numel())
+        self.rows = rows if rows is not None else max(1, env.batch_size.numel())
         self.running = {g: torch.zeros(self.rows) for g in self.groups}
 
     def update(self, data: TensorDictBase) -> dict[str, list[float]]:

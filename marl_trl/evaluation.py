@@ -12,6 +12,7 @@ The statistics themselves (running returns, rollouts until ``N`` episodes ended,
 
 from __future__ import annotations
 
+import copy
 import os
 
 from tensordict.nn import TensorDictModuleBase
@@ -37,7 +38,10 @@ HELDOUT_EPISODES = 2000
 def evaluate_policy(policy: TensorDictModuleBase, env: EnvBase, episodes: int, seed: int,
                     one_per_row: bool = False) -> dict:
     """:func:`summarize` of ``episodes`` greedy episodes of ``policy`` on ``env`` (seeded with ``seed``); a recurrent
-    policy's hidden state is carried and reset by :func:`marl_trl.recurrent.recurrent_env`."""
+    policy's hidden state is carried and reset by :func:`marl_trl.recurrent.recurrent_env`. A policy on another
+    device than the (numpy, CPU) env is evaluated as a CPU copy."""
+    if any(p.device.type != "cpu" for p in policy.parameters()):
+        policy = copy.deepcopy(policy).to("cpu")
     env = recurrent_env(env, policy)
     return summarize(episode_returns(env, policy, episodes, seed=seed, one_per_row=one_per_row))
 

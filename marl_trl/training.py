@@ -20,6 +20,7 @@ schedule, a greedy evaluation every ``eval_every`` frames on a separate env, log
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import os
@@ -32,7 +33,6 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.collectors import Collector
 from torchrl.envs import EnvBase, TransformedEnv
 
 from . import baselines
@@ -43,10 +43,11 @@ from .algorithms import (
 )
 from .algorithms.groups import PlanEntry
 from .checkpoint import RunState
+from .collection import Collection, WorkerEnv, WorkerReturns, check_backend, make_collection
 from .environments import cap_episodes, episode_limit, make_env
-from .episodes import RunningReturns, normalized
+from .episodes import normalized
 from .evaluation import HELDOUT_EPISODES, HELDOUT_SEED, evaluate_policy, heldout_evaluation
-from .recurrent import recurrent_env
+from .recurrent import recurrent_env, recurrent_modules
 from .reporting import log_scalars, make_logger, plot_learning_curve, quiet_torchrl
 from .runsettings import check_count, resolve_env, resolve_run
 from .updates import collect_checked, make_replay_buffer, nonfinite_parameters, update
@@ -56,7 +57,8 @@ __all__ = ["TIMING_KEYS", "TrainResult", "train"]
 log = logging.getLogger(__name__)
 
 #: keys of a history record that depend on the machine's speed (left out when comparing runs)
-TIMING_KEYS = ("wall_time", "fps", "collect_fps", "perf/fps", "perf/collect_fps")
+TIMING_KEYS = ("wall_time", "fps", "collect_fps", "perf/fps", "perf/collect_fps", "perf/sync_s", "perf/policy_lag",
+               "perf/policy_lag_max")
 
 
 
@@ -113,7 +115,7 @@ class _Loop:
     logger: Any
     callback: Callable[[dict, RunState], None] | None
     device: Any
-    tracker: RunningReturns
+    tracker: WorkerReturns
     bar: Any = None
     recent: list = dataclasses.field(default_factory=list)
     preset: Any = None
@@ -143,7 +145,8 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
           log_dir: str | os.PathLike | None = None,
           env_kwargs: dict | None = None, *, eval_every: int | None = None, eval_episodes: int = 100,
           eval_seed: int = 123, eval_env: EnvBase | None = None, checkpoint_every: int | None = None,
-          logger: str | None = "csv", progress: bool = True, resume: str | os.PathLike | None = None, device="cpu",
+          logger: str | None = "csv", progress: bool = True, resume: str | os.PathLike | None = None, device=None,
+          collector: str = "single", num_workers: int | None = None, ray_address: str | None = None,
           callback: Callable[[dict, RunState], None] | None = None, max_episode_steps: int | None = None,
           preset: str | None = "auto", heldout_episodes: int = HELDOUT_EPISODES, heldout_seed: int = HELDOUT_SEED,
           **overrides) -> TrainResult:
@@ -172,7 +175,18 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
         progress: show a tqdm progress bar.
         resume: a checkpoint path; continues that run (frames, epsilon, networks, optimiser, RNG, curve) up to
             ``total_frames``. The algorithm, config and env come from the checkpoint.
-        device: device of the networks and losses; the numpy env stays on the CPU.
+        device: device of the networks, losses, replay storage and updates (e.g. ``"cuda"``); the numpy envs
+            and the collecting copy of the policy stay on the CPU, each batch goes to ``device`` in one copy and the
+            weights come back once per update. ``None`` (default): the CPU, the collector stepping the learner's
+            own policy; ``"cpu"`` given explicitly runs the copy-and-sync path of other devices on the CPU.
+        collector: ``"single"`` (one ``Collector`` in this process), ``"multisync"`` / ``"multiasync"``
+            (TorchRL's ``MultiSyncCollector`` / ``MultiAsyncCollector``: ``num_workers`` processes) or ``"ray"``
+            (``RayCollector``; ``pip install -e ".[ray]"``); see :mod:`marl_trl.collection`. Every worker steps
+            its own ``num_envs // num_workers`` rows of a registered env (or calls a given env factory) seeded
+            ``seed + worker``; a given ``EnvBase`` instance can only be stepped by ``"single"``.
+        num_workers: collector processes (default 2 for the multi-worker backends).
+        ray_address: the Ray cluster to collect on (``ray start --head`` prints it); ``None`` starts a local
+            instance for the run.
         callback: called after every iteration (and after its checkpoint, if one was due) as
             ``callback(record, run)`` with the history record and the :class:`~marl_trl.checkpoint.RunState`
             (parts, optimiser, counters); raise in it to stop early, resumable from the last checkpoint.
@@ -203,38 +217,45 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
         raise ValueError(f"heldout_seed {heldout_seed} must differ from the training seed ({seed}) and eval_seed "
                          f"({eval_seed}): the held-out episodes are ones the run never saw.")
 
+    workers = check_backend(collector, num_workers, r.num_envs if isinstance(r.env, str) else None,
+                            cfg.frames_per_batch)
+    if collector != "single" and isinstance(r.env, EnvBase):
+        raise ValueError(f"collector={collector!r} steps one env per worker process, so it needs a registered env "
+                         f"name or a zero-argument factory of the env (e.g. lambda: MyEnv(...)), not an EnvBase "
+                         f"instance of {type(r.env).__name__}; or use collector='single'.")
+    learner_device = torch.device("cpu" if device is None else device)
+
     # ---- build: env, parts, optimiser, buffer, run state
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
     train_env, env_name = resolve_env(r.env, r.num_envs, seed, env_kwargs)
     train_env = cap_episodes(train_env, max_episode_steps)
-    parts = _to_device(build(name, train_env, cfg), device)  # checks compatibility before building anything
+    parts = _to_device(build(name, train_env, cfg), learner_device)  # checks compatibility before building
     _check_sequences(parts, train_env)
-    buffer = make_replay_buffer(parts, device)
+    buffer = make_replay_buffer(parts, learner_device)
     run = RunState(name, cfg, parts, make_optimizer(parts, cfg), train_env, env_name, env_kwargs, seed, r.num_envs,
                    buffer=buffer, max_episode_steps=max_episode_steps)
     if r.checkpoint is not None:
         run.restore(r.checkpoint, resume)
-    loop = _make_loop(run, total_frames, r.log_dir, logger, callback, device, eval_env, eval_episodes, eval_seed,
-                      eval_every, checkpoint_every, progress)
+    loop = _make_loop(run, total_frames, r.log_dir, logger, callback, learner_device, eval_env, eval_episodes,
+                      eval_seed, eval_every, checkpoint_every, progress)
     loop.preset, loop.heldout_episodes, loop.heldout_seed = r.preset, heldout_episodes, heldout_seed
     for message in r.messages():
         loop.say(message)
 
     # ---- loop
     if total_frames > run.frames:
-        collect_env = TransformedEnv(train_env, parts.env_transform) if parts.env_transform is not None else train_env
-        collect_env = recurrent_env(collect_env, parts.exploration_policy)  # hidden states carried, reset at starts
-        collector = Collector(collect_env, parts.exploration_policy, frames_per_batch=cfg.frames_per_batch,
-                              total_frames=total_frames - run.frames, device="cpu", storing_device="cpu",
-                              policy_device=device if device != "cpu" else None,
-                              auto_register_policy_transforms=False)
+        collection = _collection(collector, workers, ray_address, r, run, train_env, device, total_frames)
         wall_offset = run.history[-1]["wall_time"] if run.history else 0.0
         start = t_iter = time.perf_counter()
         try:
             with quiet_torchrl():
-                for batch in collect_checked(collector, parts, run.iteration):
+                for batch in collect_checked(collection, parts, run.iteration):
+                    lag = collection.lag(batch)
                     record = _iteration(loop, batch, t_iter)
+                    t_sync = time.perf_counter()
+                    collection.sync(parts.exploration_policy)  # before the next batch is collected
+                    record.update(lag, **{"perf/sync_s": time.perf_counter() - t_sync})
                     record["wall_time"] = wall_offset + time.perf_counter() - start
                     run.history.append(record)
                     log_scalars(loop.logger, record, run.frames)
@@ -242,7 +263,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
                     _notify(loop, record)
                     t_iter = time.perf_counter()
         finally:  # the env stays open: the final evaluation runs on it, and a given env is the caller's
-            collector.shutdown(close_env=False)
+            collection.shutdown()
             if loop.bar is not None:
                 loop.bar.close()
 
@@ -356,13 +377,33 @@ def _make_loop(run: RunState, total_frames: int, log_dir, logger, callback, devi
                  eval_seed=eval_seed, eval_every=eval_every or max(fpb, total_frames // 10),
                  checkpoint_every=checkpoint_every or max(fpb, total_frames // 5), baseline=baseline,
                  log_path=log_path, logger=make_logger(logger, str(log_path) if log_path else None),
-                 callback=callback, device=device, tracker=RunningReturns(run.env))
+                 callback=callback, device=device, tracker=WorkerReturns(run.env))
     if progress:
         from tqdm.auto import tqdm
 
         loop.bar = tqdm(total=total_frames, initial=run.frames, unit="fr", dynamic_ncols=True,
                         desc=f"{run.algorithm}:{run.env_name or 'env'}")
     return loop
+
+
+def _collection(backend: str, workers: int, ray_address, r, run: RunState, train_env: EnvBase, device,
+                total_frames: int) -> Collection:
+    """The run's collector: ``"single"`` steps ``train_env``; every other backend builds one env per worker."""
+    parts, policy = run.parts, run.parts.exploration_policy
+    collect_env = TransformedEnv(train_env, parts.env_transform) if parts.env_transform is not None else train_env
+    collect_env = recurrent_env(collect_env, policy)  # hidden states carried, reset at episode starts
+    recurrent = bool(recurrent_modules(policy))
+
+    def worker_env(w: int) -> WorkerEnv:
+        return WorkerEnv(worker=w, seed=run.seed, name=run.env_name, env_kwargs=run.env_kwargs,
+                         num_envs=max(1, r.num_envs // workers), factory=None if run.env_name else r.env,
+                         max_episode_steps=run.max_episode_steps, env_transform=parts.env_transform,
+                         policy=copy.deepcopy(policy).to("cpu") if recurrent else None)
+
+    return make_collection(backend, collect_env, worker_env, policy, frames_per_batch=run.config.frames_per_batch,
+                           total_frames=total_frames - run.frames, num_workers=workers,
+                           learner_device="cpu" if device is None else device, share_policy=device is None,
+                           ray_address=ray_address)
 
 
 def _check_sequences(parts: AlgorithmParts, env: EnvBase) -> None:
@@ -377,8 +418,8 @@ def _check_sequences(parts: AlgorithmParts, env: EnvBase) -> None:
                          f"seq_len.")
 
 
-def _to_device(parts: AlgorithmParts, device) -> AlgorithmParts:
-    if str(device) == "cpu":
+def _to_device(parts: AlgorithmParts, device: torch.device) -> AlgorithmParts:
+    if device.type == "cpu":
         return parts
     for loss in parts.losses().values():
         loss.to(device)

@@ -17,7 +17,7 @@ torch.set_num_threads(1)
 import envs  # noqa: E402
 
 #: the test extra of pyproject.toml: the suite needs all of it, so a missing package fails the run (never a skip).
-TEST_EXTRA = ("hypothesis", "importlinter", "lbforaging", "mpe2", "pytest_timeout", "tensorboard", "vmas")
+TEST_EXTRA = ("hypothesis", "importlinter", "lbforaging", "mpe2", "pytest_timeout", "ray", "tensorboard", "vmas")
 
 
 def pytest_configure(config):

@@ -1,0 +1,99 @@
+"""Collection backends side by side: ``single`` vs ``multisync`` vs ``multiasync`` vs ``ray`` (TorchRL's
+``Collector``, ``MultiSyncCollector``, ``MultiAsyncCollector``, ``RayCollector``), same algorithm, frames and seeds.
+
+Every configuration trains ``marl_trl.train(algo, env="navigation", env_kwargs={"observe_agents": True})`` with the
+shipped preset's recipe at ``--frames`` (per algorithm) and reports, per run: the loop's frames/s (collection +
+updates, from the run's own history; start-up excluded), the start-up and shut-down seconds (worker processes,
+imports, Ray), the weight-sync seconds per update, the policy lag (asynchronous backends) and the held-out
+normalized score (2,000 episodes, random/oracle on the same episodes). Runs go one after another in this process,
+so the ratios against ``single`` compare runs of one sweep on one machine state. Each finished run appends a JSON
+line to ``benchmarks/results/collector_backends.jsonl``; ``--table`` writes ``collector_backends.md``.
+
+    python benchmarks/collector_backends.py mappo qmix --configs single multisync:1 multiasync:1 ray:1 --seeds 0
+    python benchmarks/collector_backends.py --table
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import torch
+from results_io import RESULTS, machine
+
+import marl_trl
+
+OUT = RESULTS / "collector_backends.jsonl"
+FRAMES = {"mappo": 240_000, "qmix": 80_000}
+
+
+def run(algorithm: str, config: str, seed: int, frames: int, threads: int) -> dict:
+    torch.set_num_threads(threads)
+    backend, _, workers = config.partition(":")
+    kwargs = {} if backend == "single" else {"num_workers": int(workers or 2)}
+    start = time.perf_counter()
+    result = marl_trl.train(algorithm, env="navigation", env_kwargs={"observe_agents": True}, total_frames=frames,
+                            seed=seed, collector=backend, progress=False, logger=None, **kwargs)
+    total = time.perf_counter() - start
+    h = result.history
+    loop = h[-1]["wall_time"]
+    lags = [r["perf/policy_lag"] for r in h if "perf/policy_lag" in r]
+    return {"algorithm": algorithm, "config": config, "backend": backend, "workers": kwargs.get("num_workers", 1),
+            "seed": seed, "frames": h[-1]["frames"], "preset": result.preset, "threads": threads,
+            "loop_s": round(loop, 2), "fps": round(h[-1]["frames"] / loop, 1),
+            "total_s": round(total, 2),
+            "sync_ms": round(1000 * statistics.mean(r["perf/sync_s"] for r in h), 3),
+            "policy_lag": round(statistics.mean(lags), 2) if lags else None,
+            "policy_lag_max": max(r["perf/policy_lag_max"] for r in h if "perf/policy_lag_max" in r) if lags else None,
+            "score": round(result.normalized_score, 4), "machine": machine(),
+            "date": time.strftime("%Y-%m-%d %H:%M")}
+
+
+def table(rows: list[dict]) -> str:
+    out = ["# Collection backends (`python benchmarks/collector_backends.py`)", "",
+           "navigation `observe_agents=True`, the shipped preset's recipe, held-out score (2,000 episodes). fps: "
+           "frames per second of the training loop (collection + updates; start-up excluded); start: seconds "
+           "outside the loop (worker start-up, shut-down, final evaluation); ratio: fps over `single`'s in the same "
+           "sweep and seed. Machine: " + (rows[0]["machine"] if rows else "?") + ".", "",
+           "| algorithm | frames | backend | workers | seed | fps | ratio vs single | loop s | total s | sync ms "
+           "| lag (mean / max) | score |",
+           "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
+    single = {(r["algorithm"], r["seed"], r["frames"], r["sweep"]): r["fps"] for r in rows if r["config"] == "single"}
+    for r in rows:
+        base = single.get((r["algorithm"], r["seed"], r["frames"], r["sweep"]))
+        ratio = f"{r['fps'] / base:.2f}" if base else "—"
+        lag = f"{r['policy_lag']} / {r['policy_lag_max']:.0f}" if r["policy_lag"] is not None else "—"
+        out.append(f"| {r['algorithm']} | {r['frames']:,} | {r['backend']} | {r['workers']} | {r['seed']} | "
+                   f"{r['fps']:,.0f} | {ratio} | {r['loop_s']:.1f} | {r['total_s']:.1f} | {r['sync_ms']:.2f} | "
+                   f"{lag} | {r['score']:.3f} |")
+    return "\n".join(out) + "\n"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("algorithms", nargs="*", default=["mappo", "qmix"])
+    p.add_argument("--configs", nargs="+", default=["single", "multisync:2", "multiasync:2", "ray:2"],
+                   help="backend[:workers]")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0])
+    p.add_argument("--frames", type=int, default=None, help="frames per run (default: mappo 240k, qmix 80k)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads of the learner (workers use 1)")
+    p.add_argument("--table", action="store_true", help="rewrite the markdown table from the JSON lines")
+    args = p.parse_args()
+    if not args.table:
+        sweep = time.strftime("%Y%m%d-%H%M%S")
+        for seed in args.seeds:
+            for algorithm in args.algorithms:
+                for config in args.configs:
+                    row = run(algorithm, config, seed, args.frames or FRAMES[algorithm], args.threads)
+                    row["sweep"] = sweep
+                    print(json.dumps(row), flush=True)
+                    with OUT.open("a") as f:
+                        f.write(json.dumps(row) + "\n")
+    rows = [json.loads(line) for line in OUT.read_text().splitlines()] if OUT.exists() else []
+    (RESULTS / "collector_backends.md").write_text(table(rows))
+
+
+if __name__ == "__main__":
+    main()
