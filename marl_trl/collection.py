@@ -21,6 +21,7 @@ too. Workers collect with a CPU copy of the policy; a learner on another ``devic
 update and receives each batch in one copy. Frames are counted from the batches themselves.
 
 >>> check_backend("multisync", num_workers=2, num_envs=64, frames_per_batch=1024)
+2
 >>> check_backend("threads", num_workers=2, num_envs=64, frames_per_batch=1024)
 Traceback (most recent call last):
 ...
