@@ -57,6 +57,11 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", default=None, help="checkpoint to continue from")
     t.add_argument("--logger", default="csv", choices=["csv", "tensorboard", "none"])
     t.add_argument("--no-progress", action="store_true")
+    t.add_argument("--collector", default="single", choices=["single", "multisync", "multiasync", "ray"],
+                   help="collection backend (TorchRL's Collector, MultiSync/MultiAsyncCollector, RayCollector)")
+    t.add_argument("--num-workers", type=int, default=None, help="collector workers (multi-worker backends)")
+    t.add_argument("--ray-address", default=None, help="Ray cluster address (default: a local instance)")
+    t.add_argument("--device", default=None, help="learner device, e.g. cuda (default: cpu)")
 
     e = sub.add_parser("eval", help="evaluate a checkpoint's greedy policy")
     e.add_argument("checkpoint")
@@ -82,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return _run(args)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, FileNotFoundError, ImportError) as exc:
         if args.debug:
             raise
         parser.exit(2, f"{parser.prog}: error: {exc}\n")
@@ -129,7 +134,8 @@ def _run(args: argparse.Namespace) -> int:
                             num_envs=args.num_envs, log_dir=args.log_dir, env_kwargs=dict(args.env_arg),
                             eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
                             logger=None if args.logger == "none" else args.logger,
-                            progress=not args.no_progress, resume=args.resume,
+                            progress=not args.no_progress, resume=args.resume, collector=args.collector,
+                            num_workers=args.num_workers, ray_address=args.ray_address, device=args.device,
                             preset=None if args.preset.lower() == "none" else args.preset, **dict(args.set))
     print(json.dumps({"eval_return": result.eval_return, "eval_std": result.eval_std,
                       "normalized_score": result.normalized_score, "preset": result.preset,

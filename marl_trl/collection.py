@@ -50,10 +50,10 @@ from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from .environments import cap_episodes, make_env
 from .episodes import RunningReturns
-from .recurrent import recurrent_env
+from .recurrent import recurrent_env, recurrent_modules
 
 __all__ = ["BACKENDS", "WORKER_KEY", "Collection", "WorkerEnv", "WorkerReturns", "WorkerStamp", "check_backend",
-           "make_collection"]
+           "make_collection", "run_collection"]
 
 #: the collection backends of ``marl_trl.train(collector=...)``
 BACKENDS = ("single", "multisync", "multiasync", "ray")
@@ -322,6 +322,28 @@ def make_collection(backend: str, env: EnvBase, worker_env: Callable[[int], Work
 
             ray.shutdown()
         raise
+
+
+def run_collection(backend: str, run, train_env: EnvBase, *, total_frames: int, num_workers: int, num_envs: int,
+                   env_factory, device, ray_address: str | None = None) -> Collection:
+    """The collection of a ``marl_trl.train`` run (a :class:`~marl_trl.checkpoint.RunState`) up to
+    ``total_frames``: ``"single"`` steps ``train_env``; every other backend builds one env per worker from the run's
+    registered env (``num_envs // num_workers`` rows each) or from ``env_factory``."""
+    parts, policy = run.parts, run.parts.exploration_policy
+    collect_env = TransformedEnv(train_env, parts.env_transform) if parts.env_transform is not None else train_env
+    collect_env = recurrent_env(collect_env, policy)  # hidden states carried, reset at episode starts
+    recurrent = bool(recurrent_modules(policy))
+
+    def worker_env(w: int) -> WorkerEnv:
+        return WorkerEnv(worker=w, seed=run.seed, name=run.env_name, env_kwargs=run.env_kwargs,
+                         num_envs=max(1, num_envs // num_workers), factory=None if run.env_name else env_factory,
+                         max_episode_steps=run.max_episode_steps, env_transform=parts.env_transform,
+                         policy=_cpu_copy(policy) if recurrent else None)
+
+    return make_collection(backend, collect_env, worker_env, policy, frames_per_batch=run.config.frames_per_batch,
+                           total_frames=total_frames - run.frames, num_workers=num_workers,
+                           learner_device="cpu" if device is None else device, share_policy=device is None,
+                           ray_address=ray_address)
 
 
 def _cpu_copy(policy):

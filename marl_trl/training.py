@@ -20,7 +20,6 @@ schedule, a greedy evaluation every ``eval_every`` frames on a separate env, log
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import logging
 import os
@@ -33,7 +32,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs import EnvBase
 
 from . import baselines
 from .algorithms import (
@@ -43,14 +42,20 @@ from .algorithms import (
 )
 from .algorithms.groups import PlanEntry
 from .checkpoint import RunState
-from .collection import Collection, WorkerEnv, WorkerReturns, check_backend, make_collection
+from .collection import WorkerReturns, check_backend, run_collection
 from .environments import cap_episodes, episode_limit, make_env
 from .episodes import normalized
 from .evaluation import HELDOUT_EPISODES, HELDOUT_SEED, evaluate_policy, heldout_evaluation
-from .recurrent import recurrent_env, recurrent_modules
 from .reporting import log_scalars, make_logger, plot_learning_curve, quiet_torchrl
 from .runsettings import check_count, resolve_env, resolve_run
-from .updates import collect_checked, make_replay_buffer, nonfinite_parameters, update
+from .updates import (
+    check_sequences,
+    collect_checked,
+    make_replay_buffer,
+    nonfinite_parameters,
+    parts_to_device,
+    update,
+)
 
 __all__ = ["TIMING_KEYS", "TrainResult", "train"]
 
@@ -230,8 +235,8 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
     np.random.seed(seed % 2**32)
     train_env, env_name = resolve_env(r.env, r.num_envs, seed, env_kwargs)
     train_env = cap_episodes(train_env, max_episode_steps)
-    parts = _to_device(build(name, train_env, cfg), learner_device)  # checks compatibility before building
-    _check_sequences(parts, train_env)
+    parts = parts_to_device(build(name, train_env, cfg), learner_device)  # checks compatibility before building
+    check_sequences(parts, train_env)
     buffer = make_replay_buffer(parts, learner_device)
     run = RunState(name, cfg, parts, make_optimizer(parts, cfg), train_env, env_name, env_kwargs, seed, r.num_envs,
                    buffer=buffer, max_episode_steps=max_episode_steps)
@@ -245,7 +250,8 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
 
     # ---- loop
     if total_frames > run.frames:
-        collection = _collection(collector, workers, ray_address, r, run, train_env, device, total_frames)
+        collection = run_collection(collector, run, train_env, total_frames=total_frames, num_workers=workers,
+                                    num_envs=r.num_envs, env_factory=r.env, device=device, ray_address=ray_address)
         wall_offset = run.history[-1]["wall_time"] if run.history else 0.0
         start = t_iter = time.perf_counter()
         try:
@@ -384,44 +390,3 @@ def _make_loop(run: RunState, total_frames: int, log_dir, logger, callback, devi
         loop.bar = tqdm(total=total_frames, initial=run.frames, unit="fr", dynamic_ncols=True,
                         desc=f"{run.algorithm}:{run.env_name or 'env'}")
     return loop
-
-
-def _collection(backend: str, workers: int, ray_address, r, run: RunState, train_env: EnvBase, device,
-                total_frames: int) -> Collection:
-    """The run's collector: ``"single"`` steps ``train_env``; every other backend builds one env per worker."""
-    parts, policy = run.parts, run.parts.exploration_policy
-    collect_env = TransformedEnv(train_env, parts.env_transform) if parts.env_transform is not None else train_env
-    collect_env = recurrent_env(collect_env, policy)  # hidden states carried, reset at episode starts
-    recurrent = bool(recurrent_modules(policy))
-
-    def worker_env(w: int) -> WorkerEnv:
-        return WorkerEnv(worker=w, seed=run.seed, name=run.env_name, env_kwargs=run.env_kwargs,
-                         num_envs=max(1, r.num_envs // workers), factory=None if run.env_name else r.env,
-                         max_episode_steps=run.max_episode_steps, env_transform=parts.env_transform,
-                         policy=copy.deepcopy(policy).to("cpu") if recurrent else None)
-
-    return make_collection(backend, collect_env, worker_env, policy, frames_per_batch=run.config.frames_per_batch,
-                           total_frames=total_frames - run.frames, num_workers=workers,
-                           learner_device="cpu" if device is None else device, share_policy=device is None,
-                           ray_address=ray_address)
-
-
-def _check_sequences(parts: AlgorithmParts, env: EnvBase) -> None:
-    """Recurrent agents learn from sequences of ``seq_len`` steps cut from each collected batch: every env row must
-    collect at least that many steps per batch."""
-    rows = max(1, env.batch_size.numel())
-    length, fpb = parts.seq_len, parts.config.frames_per_batch
-    if length is not None and fpb // rows < length:
-        raise ValueError(f"frames_per_batch={fpb} collects {fpb // rows} steps per env row ({rows} rows), fewer than "
-                         f"the {length}-step sequences the recurrent agents learn from (seq_len; default the episode "
-                         f"limit): raise frames_per_batch to at least {rows * length}, use fewer envs or a shorter "
-                         f"seq_len.")
-
-
-def _to_device(parts: AlgorithmParts, device: torch.device) -> AlgorithmParts:
-    if device.type == "cpu":
-        return parts
-    for loss in parts.losses().values():
-        loss.to(device)
-    parts.exploration_policy.to(device)
-    return parts

@@ -9,11 +9,13 @@ import math
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import EnvBase
 
 from .algorithms.parts import AlgorithmParts, sum_losses
 from .checkpoint import RunState
 
-__all__ = ["collect_checked", "make_replay_buffer", "nonfinite_parameters", "update"]
+__all__ = ["check_sequences", "collect_checked", "make_replay_buffer", "nonfinite_parameters", "parts_to_device",
+           "update"]
 
 
 def make_replay_buffer(parts: AlgorithmParts, device="cpu") -> TensorDictReplayBuffer | None:
@@ -123,3 +125,25 @@ def update(run: RunState, processed: TensorDictBase, device) -> dict[str, float]
                 _gradient_step(run, data[perm[start:start + mb]], totals)
     steps = max(1, totals.pop("_n", 1))
     return {f"loss/{k}": v / steps for k, v in totals.items()}
+
+
+def check_sequences(parts: AlgorithmParts, env: EnvBase) -> None:
+    """Recurrent agents learn from sequences of ``seq_len`` steps cut from each collected batch: every env row must
+    collect at least that many steps per batch."""
+    rows = max(1, env.batch_size.numel())
+    length, fpb = parts.seq_len, parts.config.frames_per_batch
+    if length is not None and fpb // rows < length:
+        raise ValueError(f"frames_per_batch={fpb} collects {fpb // rows} steps per env row ({rows} rows), fewer than "
+                         f"the {length}-step sequences the recurrent agents learn from (seq_len; default the episode "
+                         f"limit): raise frames_per_batch to at least {rows * length}, use fewer envs or a shorter "
+                         f"seq_len.")
+
+
+def parts_to_device(parts: AlgorithmParts, device: torch.device) -> AlgorithmParts:
+    """The learner on ``device``: every loss (networks, target networks) and the exploration policy."""
+    if device.type == "cpu":
+        return parts
+    for loss in parts.losses().values():
+        loss.to(device)
+    parts.exploration_policy.to(device)
+    return parts

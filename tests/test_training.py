@@ -181,6 +181,8 @@ def run_cli(*args, **kw):
     (["train", "qmix", "--env", "nope"], "unknown env 'nope'; registered envs are"),
     (["train", "qmix", "--set", "lrr=1"], "unknown config field(s) ['lrr']"),
     (["eval", "CORRUPT"], "is truncated or corrupt"),
+    (["train", "vdn", "--collector", "multisync", "--num-workers", "0"], "num_workers must be an int >= 1, got 0"),
+    (["train", "vdn", "--collector", "single", "--num-workers", "2"], "num_workers=2 needs collector="),
 ])
 def test_cli_answers_a_mistake_with_one_line_and_exit_2(tmp_path, capsys, argv, message):
     from marl_trl.cli import main
