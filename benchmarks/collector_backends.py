@@ -27,6 +27,8 @@ import marl_trl
 
 OUT = RESULTS / "collector_backends.jsonl"
 FRAMES = {"mappo": 240_000, "qmix": 80_000}
+#: frames per batch of the presets this benchmark runs (ppo_fast, value_large_batch)
+FPB = {"mappo": 2400, "qmix": 1600}
 
 
 def run(algorithm: str, config: str, seed: int, frames: int, threads: int) -> dict:
@@ -40,10 +42,14 @@ def run(algorithm: str, config: str, seed: int, frames: int, threads: int) -> di
     h = result.history
     loop = h[-1]["wall_time"]
     lags = [r["perf/policy_lag"] for r in h if "perf/policy_lag" in r]
+    frames = [r["frames"] - (h[i - 1]["frames"] if i else 0) for i, r in enumerate(h)]
+    # the learner's wait for each batch, and the rest of its iteration (update, exploration step, evaluation)
+    wait = sum(n / r["perf/collect_fps"] for n, r in zip(frames, h))
+    busy = sum(n / r["perf/fps"] for n, r in zip(frames, h)) - wait
     return {"algorithm": algorithm, "config": config, "backend": backend, "workers": kwargs.get("num_workers", 1),
             "seed": seed, "frames": h[-1]["frames"], "preset": result.preset, "threads": threads,
             "loop_s": round(loop, 2), "fps": round(h[-1]["frames"] / loop, 1),
-            "total_s": round(total, 2),
+            "total_s": round(total, 2), "wait_s": round(wait, 2), "learn_s": round(busy, 2),
             "sync_ms": round(1000 * statistics.mean(r["perf/sync_s"] for r in h), 3),
             "policy_lag": round(statistics.mean(lags), 2) if lags else None,
             "policy_lag_max": max(r["perf/policy_lag_max"] for r in h if "perf/policy_lag_max" in r) if lags else None,
@@ -54,9 +60,9 @@ def run(algorithm: str, config: str, seed: int, frames: int, threads: int) -> di
 def table(rows: list[dict]) -> str:
     out = ["# Collection backends (`python benchmarks/collector_backends.py`)", "",
            "navigation `observe_agents=True`, the shipped preset's recipe, held-out score (2,000 episodes). fps: "
-           "frames per second of the training loop (collection + updates; start-up excluded); start: seconds "
-           "outside the loop (worker start-up, shut-down, final evaluation); ratio: fps over `single`'s in the same "
-           "sweep and seed. Machine: " + (rows[0]["machine"] if rows else "?") + ".", "",
+           "frames per second of the training loop (collection + updates; start-up excluded); total s: the whole "
+           "train() call (worker start-up, shut-down and the final evaluation included); ratio: fps over "
+           "`single`'s in the same sweep and seed. Machine: " + (rows[0]["machine"] if rows else "?") + ".", "",
            "| algorithm | frames | backend | workers | seed | fps | ratio vs single | loop s | total s | sync ms "
            "| lag (mean / max) | score |",
            "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
@@ -68,7 +74,34 @@ def table(rows: list[dict]) -> str:
         out.append(f"| {r['algorithm']} | {r['frames']:,} | {r['backend']} | {r['workers']} | {r['seed']} | "
                    f"{r['fps']:,.0f} | {ratio} | {r['loop_s']:.1f} | {r['total_s']:.1f} | {r['sync_ms']:.2f} | "
                    f"{lag} | {r['score']:.3f} |")
+    out += ["", *model(rows)]
     return "\n".join(out) + "\n"
+
+
+def model(rows: list[dict]) -> list[str]:
+    """A scaling model per algorithm from the newest sweep that has the wait/learn split: an in-process collector
+    delivers ``c = frames / wait_s`` frames/s, the learner consumes ``L = frames / learn_s`` frames/s, a weight sync
+    costs ``sync_ms`` (the multi-worker backends' mean). With ``N`` workers on ``N`` free cores a synchronous
+    backend runs at ``frames / (wait_s / N + learn_s + iterations * sync)``; an asynchronous one at
+    ``min(N * c, frames / (learn_s + iterations * sync))``: the learner saturates at ``N* = L / c`` workers."""
+    out = ["## Scaling model", "", "| algorithm | collector c (fr/s, 1 worker) | learner L (fr/s) | sync ms | N* = L/c "
+           "| sync fps at N = 1, 2, 4, 8 | async fps at N = 1, 2, 4, 8 |", "|---|---:|---:|---:|---:|---|---|"]
+    for algorithm in sorted({r["algorithm"] for r in rows}):
+        mine = [r for r in rows if r["algorithm"] == algorithm and "wait_s" in r]
+        singles = [r for r in mine if r["config"] == "single"]
+        if not singles:
+            continue
+        base = singles[-1]
+        frames, wait, learn = base["frames"], base["wait_s"], base["learn_s"]
+        syncs = [r["sync_ms"] for r in mine if r["backend"] != "single" and r["sweep"] == base["sweep"]]
+        sync = statistics.mean(syncs) / 1000 if syncs else 0.0
+        iters = frames / FPB.get(algorithm, frames)
+        c, lrn = frames / wait, frames / learn
+        sync_fps = [frames / (wait / n + learn + iters * sync) for n in (1, 2, 4, 8)]
+        async_fps = [min(n * c, frames / (learn + iters * sync)) for n in (1, 2, 4, 8)]
+        out.append(f"| {algorithm} | {c:,.0f} | {lrn:,.0f} | {1000 * sync:.1f} | {lrn / c:.2f} | "
+                   f"{' / '.join(f'{x:,.0f}' for x in sync_fps)} | {' / '.join(f'{x:,.0f}' for x in async_fps)} |")
+    return out
 
 
 def main() -> None:

@@ -42,7 +42,8 @@ def first_losses(algorithm: str, device: str, steps: int, seed: int = 0) -> tupl
     cfg = _config(algorithm)
     env = envs.make_env("navigation", num_envs=32, seed=seed, **ENV_KWARGS)
     parts = build(algorithm, env, cfg)
-    batch = parts.process_batch(env.rollout(50, parts.exploration_policy, break_when_any_done=False))
+    with torch.no_grad():
+        batch = parts.process_batch(env.rollout(50, parts.exploration_policy, break_when_any_done=False))
     batch = batch.reshape(-1)[: 4 * 256]  # a fixed minibatch: no sampling RNG in the comparison
     out = []
     for dev in ("cpu", device):
@@ -93,6 +94,9 @@ def main() -> int:
               f"{' ' * len(algorithm)}  {args.device:>23s} {[round(x, 5) for x in dev]}  agree={agree}")
         rows.append({"algorithm": algorithm, "cpu_losses": cpu, "device_losses": dev, "agree": agree})
     timing = []
+    for algorithm in ("mappo", "qmix"):  # warm-up: the first run of a process pays for lazy initialisation
+        for device in ("cpu", args.device):
+            speed(algorithm, device, 1)
     for algorithm, frames in zip(("mappo", "qmix"), args.frames):
         for device in ("cpu", args.device):
             timing.append(speed(algorithm, device, frames))

@@ -42,9 +42,17 @@ def main() -> int:
     ray_cli("start", "--head", f"--port={args.port}", "--include-dashboard=false", *common)
     try:
         ray_cli("start", f"--address={address}", *common)
-        status = ray_cli("status", f"--address={address}")
-        nodes = status.count("node_")
+        deadline = time.time() + 120
+        while True:  # the second node registers with the head after `ray start` returns
+            status = ray_cli("status", f"--address={address}")
+            active = status.split("Active:")[1].split("Pending:")[0]
+            nodes = active.count("node_")
+            if nodes >= 2 or time.time() > deadline:
+                break
+            time.sleep(2)
         print(status)
+        if nodes < 2:
+            raise RuntimeError(f"the second Ray node did not join within 120 s:\n{status}")
         start = time.perf_counter()
         result = marl_trl.train(args.algorithm, env="navigation", env_kwargs={"observe_agents": True},
                                 total_frames=args.frames, collector="ray", num_workers=2, ray_address=address,

@@ -21,6 +21,9 @@ from marl_trl.collection import WORKER_KEY, WorkerEnv, WorkerReturns, check_back
 from marl_trl.episodes import RunningReturns
 from marl_trl.training import TIMING_KEYS
 
+#: multi-process and Ray runs are bounded in time: a hang fails the test instead of the CI job
+pytestmark = pytest.mark.timeout(300)
+
 #: a tiny off-policy run: 2 batches of 160 frames (16 env rows, 10 steps each)
 TINY = dict(env="navigation", total_frames=320, num_envs=16, frames_per_batch=160, batch_size=32, buffer_size=640,
             updates_per_batch=2, hidden_sizes=(16,), eval_episodes=8, heldout_episodes=16, progress=False,
@@ -230,3 +233,16 @@ def test_weights_tensordict_holds_the_exploration_schedule():
     parts = build("vdn", envs.make_env("navigation", num_envs=2), default_config("vdn", hidden_sizes=(8,)))
     keys = ["/".join(k) for k in TensorDict.from_module(parts.exploration_policy).keys(True, True)]
     assert any(k.endswith("eps") for k in keys)
+
+
+def test_gpu_check_exits_cleanly_with_a_message_on_a_machine_without_a_gpu():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    gpu = torch.cuda.is_available()  # a GPU machine runs a short version of the whole check instead
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "gpu_check.py"
+    args = ["--steps", "2", "--frames", "4800", "3200"] if gpu else []
+    out = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert ("agree=True" if gpu else "no CUDA GPU on this machine") in out.stdout
