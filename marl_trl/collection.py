@@ -328,14 +328,16 @@ def run_collection(backend: str, run, train_env: EnvBase, *, total_frames: int, 
                    env_factory, device, ray_address: str | None = None) -> Collection:
     """The collection of a ``marl_trl.train`` run (a :class:`~marl_trl.checkpoint.RunState`) up to
     ``total_frames``: ``"single"`` steps ``train_env``; every other backend builds one env per worker from the run's
-    registered env (``num_envs // num_workers`` rows each) or from ``env_factory``."""
+    registered env (``num_envs // num_workers`` rows each) or from ``env_factory``, seeded ``seed + worker`` (plus
+    the frames already collected, for a resumed run)."""
     parts, policy = run.parts, run.parts.exploration_policy
     collect_env = TransformedEnv(train_env, parts.env_transform) if parts.env_transform is not None else train_env
     collect_env = recurrent_env(collect_env, policy)  # hidden states carried, reset at episode starts
     recurrent = bool(recurrent_modules(policy))
 
     def worker_env(w: int) -> WorkerEnv:
-        return WorkerEnv(worker=w, seed=run.seed, name=run.env_name, env_kwargs=run.env_kwargs,
+        # a resumed run's workers start from seed + frames so far: new episodes, not the run's first ones again
+        return WorkerEnv(worker=w, seed=run.seed + run.frames, name=run.env_name, env_kwargs=run.env_kwargs,
                          num_envs=max(1, num_envs // num_workers), factory=None if run.env_name else env_factory,
                          max_episode_steps=run.max_episode_steps, env_transform=parts.env_transform,
                          policy=_cpu_copy(policy) if recurrent else None)

@@ -177,7 +177,8 @@ def test_every_family_trains_on_the_multi_process_collector(name, kwargs):
     assert losses and all(map(math.isfinite, losses.values())), losses
 
 
-@pytest.mark.parametrize("name, kwargs", [("qmix", {}), ("mappo", dict(num_epochs=1, minibatch_size=80))])
+@pytest.mark.parametrize("name, kwargs", [("qmix", {}), ("mappo", dict(num_epochs=1, minibatch_size=80)),
+                                          ("maddpg", dict(env_kwargs={"continuous_actions": True}))])
 def test_multiasync_logs_a_bounded_policy_lag(name, kwargs):
     run = {**TINY, **kwargs, "total_frames": 1600}
     if name == "mappo":
