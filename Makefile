@@ -33,7 +33,7 @@ install-bench: venv
 	$(PIP) install --quiet -c $(LOCK) -e ".[bench]"
 
 test: install-test
-	$(PY) -m pytest -q -n $(TEST_WORKERS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal
 
 demo: install
 	$(PY) -m marl_trl demo

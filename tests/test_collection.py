@@ -158,17 +158,18 @@ def test_multisync_trains_every_frame_once_checkpoints_and_resumes_on_another_ba
     assert all(math.isfinite(h["loss/loss"]) for h in resumed.history)
 
 
+# one algorithm per update path (CI time: every case starts two worker processes): on-policy minibatches (MAPPO;
+# COMA shares the path), off-policy replay with a continuous actor and several critics (MASAC; MADDPG runs on
+# the asynchronous backend below), recurrent sequences (QMIX with GRU agents)
 @pytest.mark.parametrize("name, kwargs", [
     ("mappo", dict(num_epochs=1, minibatch_size=80)),
-    ("maddpg", dict(env_kwargs={"continuous_actions": True})),
     ("masac", dict(env_kwargs={"continuous_actions": True})),
-    ("coma", dict(num_epochs=1, minibatch_size=80)),
     ("qmix", dict(env="memory", agent_net="gru", gru_hidden=8, num_envs=16, frames_per_batch=192,
                   total_frames=384, batch_size=48, buffer_size=768)),
 ])
 def test_every_family_trains_on_the_multi_process_collector(name, kwargs):
     run = {**TINY, **kwargs}
-    if name in ("mappo", "coma"):
+    if name == "mappo":
         run = {k: v for k, v in run.items() if k not in ("batch_size", "buffer_size", "updates_per_batch")}
     result = marl_trl.train(name, collector="multisync", num_workers=2, **run)
     fpb = run["frames_per_batch"]
