@@ -272,7 +272,7 @@ class Collection:
                 ray.shutdown()
 
 
-def make_collection(backend: str, env: EnvBase, worker_env: Callable[[int], WorkerEnv] | None, policy, *,
+def make_collection(backend: str, env: EnvBase | None, worker_env: Callable[[int], WorkerEnv] | None, policy, *,
                     frames_per_batch: int, total_frames: int, num_workers: int, learner_device,
                     share_policy: bool = False, ray_address: str | None = None) -> Collection:
     """The :class:`Collection` of ``backend``.
@@ -299,9 +299,13 @@ def make_collection(backend: str, env: EnvBase, worker_env: Callable[[int], Work
         # that died mid-batch would never send one; its death is reported at the next batch)
         extra = {"cat_results": 0} if backend == "multisync" else {
             "track_policy_version": True, "weight_sync_schemes": {"policy": SharedMemWeightSyncScheme(sync=False)}}
-        collector = cls(factories, collect_policy, device="cpu", storing_device="cpu",
-                        num_threads=torch.get_num_threads(), auto_register_policy_transforms=False, **common,
-                        **extra)
+        try:
+            collector = cls(factories, collect_policy, device="cpu", storing_device="cpu",
+                            num_threads=torch.get_num_threads(), auto_register_policy_transforms=False, **common,
+                            **extra)
+        except BaseException:  # no Collection owns the error folder yet
+            shutil.rmtree(error_dir, ignore_errors=True)
+            raise
         return Collection(backend, collector, shared=False, learner_device=device, error_dir=error_dir)
     started = _start_ray(ray_address)
     try:
@@ -331,8 +335,10 @@ def run_collection(backend: str, run, train_env: EnvBase, *, total_frames: int, 
     registered env (``num_envs // num_workers`` rows each) or from ``env_factory``, seeded ``seed + worker`` (plus
     the frames already collected, for a resumed run)."""
     parts, policy = run.parts, run.parts.exploration_policy
-    collect_env = TransformedEnv(train_env, parts.env_transform) if parts.env_transform is not None else train_env
-    collect_env = recurrent_env(collect_env, policy)  # hidden states carried, reset at episode starts
+    collect_env = None  # only "single" steps the learner's env; the other backends build theirs in the workers
+    if backend == "single":
+        collect_env = TransformedEnv(train_env, parts.env_transform) if parts.env_transform is not None else train_env
+        collect_env = recurrent_env(collect_env, policy)  # hidden states carried, reset at episode starts
     recurrent = bool(recurrent_modules(policy))
 
     def worker_env(w: int) -> WorkerEnv:
