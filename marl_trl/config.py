@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 from torch import nn
 
-__all__ = ["ACTIVATIONS", "AGENT_NETS", "LOSS_FUNCTIONS", "OPTIMIZERS", "ConfigBase", "RecurrentFields"]
+__all__ = ["ACTIVATIONS", "AGENT_NETS", "COMM_CHOICES", "LOSS_FUNCTIONS", "OPTIMIZERS", "CommFields", "ConfigBase",
+           "RecurrentFields"]
 
 #: hidden-layer activations a config names by string
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
@@ -33,6 +34,8 @@ OPTIMIZERS = ("adam", "rmsprop")
 LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
 #: per-agent network kinds (``agent_net``): feed-forward or pymarl's recurrent agent
 AGENT_NETS = ("mlp", "gru")
+#: learned communication between a group's agents (``comm``): none, CommNet or TarMAC (:mod:`marl_trl.communication`)
+COMM_CHOICES = (None, "commnet", "tarmac")
 
 
 def _is_number(x) -> bool:
@@ -142,3 +145,29 @@ class RecurrentFields:
         self.check_ints("gru_hidden")
         if self.seq_len is not None:
             self.check_ints("seq_len")
+
+
+@dataclass(frozen=True)
+class CommFields:
+    """The learned-communication fields of the configs whose agents may talk (checks: :meth:`check_comm`)."""
+
+    # None (no messages), "commnet" (the mean of the others' hidden states) or "tarmac" (signed messages, attention
+    # by each receiver): marl_trl.communication.CommAgentNet in the actors (MAPPO/IPPO) or Q-networks (value family)
+    comm: str | None = None
+    comm_rounds: int = 1  # communication rounds per step
+    comm_key_dim: int = 16  # TarMAC's signature / query size
+    comm_range: float | None = None  # None: every agent hears every other; else only those within this distance
+    comm_position: int = 0  # with comm_range: index of the x coordinate of the agent's position in its observation
+
+    def check_comm(self) -> None:
+        """``comm`` (one of :data:`COMM_CHOICES`), ``comm_rounds`` / ``comm_key_dim`` (ints >= 1),
+        ``comm_range`` (> 0 or None), ``comm_position`` (int >= 0); communication needs feed-forward agents."""
+        self.check_choice("comm", COMM_CHOICES)
+        self.check_ints("comm_rounds", "comm_key_dim")
+        self.check_ints("comm_position", minimum=0)
+        self.check_number("comm_range", 0.0, low_open=True, none_ok=True)
+        if self.comm is not None and getattr(self, "agent_net", "mlp") != "mlp":
+            raise self.bad("comm", f"None with agent_net={self.agent_net!r} (the communication layers are built "
+                                   f"for feed-forward agents); set agent_net='mlp' or comm=None")
+        if self.comm is not None and not self.hidden_sizes:
+            raise self.bad("hidden_sizes", "non-empty when comm is set (its last size is the message width)")

@@ -70,7 +70,7 @@ from torchrl.modules import PopArtValueNorm, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
-from ..config import LOSS_FUNCTIONS, ConfigBase, RecurrentFields
+from ..config import LOSS_FUNCTIONS, CommFields, ConfigBase, RecurrentFields
 from ..environments import group_map
 from ..models import AgentStateNet, CentralNet, Denormalized
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
@@ -90,7 +90,7 @@ FAMILY = ("ippo", "mappo")  #: the algorithms a PPOConfig trains (and a per-grou
 
 
 @dataclass(frozen=True)
-class PPOConfig(ConfigBase, RecurrentFields):
+class PPOConfig(ConfigBase, RecurrentFields, CommFields):
     """Hyper-parameters of MAPPO and IPPO; validated on construction. ``agent_net="gru"`` gives recurrent actors (the
     MAPPO paper's recurrent policy; :class:`~marl_trl.config.RecurrentFields`), trained on sequences of ``seq_len``
     steps (minibatches of ``minibatch_size // seq_len`` sequences); the critics stay feed-forward.
@@ -139,6 +139,7 @@ class PPOConfig(ConfigBase, RecurrentFields):
         self.check_choice("loss_critic_type", LOSS_FUNCTIONS)
         self.check_bools("value_norm", "clip_value")
         self.check_recurrence()
+        self.check_comm()
         check_group_algorithms(self, FAMILY)
 
 
@@ -166,7 +167,7 @@ def make_ppo_actor(env: EnvBase, group: str, cfg: PPOConfig) -> ProbabilisticAct
             NormalParamExtractor(), in_keys=[out_key], out_keys=[(group, "loc"), (group, "scale")])) \
             if continuous else recurrent
     else:
-        net = agent_net(cfg, env, obs_dim, n_out, n_agents)
+        net = agent_net(cfg, env, obs_dim, n_out, n_agents, comm=True)
         net.scale_last_layer(cfg.policy_head_gain)
         params = TensorDictModule(nn.Sequential(net, NormalParamExtractor()) if continuous else net,
                                   in_keys=[obs_key],

@@ -20,6 +20,7 @@ from torchrl.data import Binary, Bounded, Categorical, MultiCategorical, MultiOn
 from torchrl.envs import EnvBase
 from torchrl.objectives import LossModule
 
+from ..communication import CommAgentNet
 from ..config import OPTIMIZERS
 from ..environments import episode_limit
 from ..models import AgentNet, MultiAgentGRU
@@ -219,11 +220,21 @@ class UpdaterGroup:
             updater.step()
 
 
-def agent_net(cfg: Any, env: EnvBase, in_features: int, n_outputs: int, n_agents: int) -> AgentNet:
+def agent_net(cfg: Any, env: EnvBase, in_features: int, n_outputs: int, n_agents: int, *,
+              comm: bool = False) -> AgentNet | CommAgentNet:
     """The per-agent :class:`~marl_trl.models.AgentNet` of a config's network fields (``agent_id``,
-    ``share_params``, ``hidden_sizes``, ``activation``) on ``env``'s device: every actor and per-agent critic."""
-    return AgentNet(in_features, n_outputs, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
-                    hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
+    ``share_params``, ``hidden_sizes``, ``activation``) on ``env``'s device: every actor and per-agent critic.
+
+    With ``comm=True`` (an actor or Q-network, whose agents may talk) and a config that sets ``comm``
+    (:class:`~marl_trl.config.CommFields`), a :class:`~marl_trl.communication.CommAgentNet` instead."""
+    kind = getattr(cfg, "comm", None) if comm else None
+    if kind is None:
+        return AgentNet(in_features, n_outputs, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
+                        hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
+    return CommAgentNet(in_features, n_outputs, n_agents, comm=kind, rounds=cfg.comm_rounds,
+                        key_dim=cfg.comm_key_dim, comm_range=cfg.comm_range, position_index=cfg.comm_position,
+                        hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class,
+                        agent_id=cfg.agent_id, share_params=cfg.share_params, device=env.device)
 
 
 def sequence_length(env: EnvBase, cfg: Any) -> int | None:

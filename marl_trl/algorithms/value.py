@@ -56,11 +56,11 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
 from torchrl.objectives.multiagent import QMixerLoss
 from torchrl.objectives.utils import distance_loss
 
-from ..config import LOSS_FUNCTIONS, ConfigBase, RecurrentFields
+from ..config import LOSS_FUNCTIONS, CommFields, ConfigBase, RecurrentFields
 from ..environments import group_map
 from ..models import AgentIdEncoder
 from ..transforms import GroupDoneFlags, NStepReturns, StandardiseRewards, TeamReward
-from .parts import AlgorithmParts, AlgorithmSpec, in_sequences, recurrent_agent_module
+from .parts import AlgorithmParts, AlgorithmSpec, agent_net, in_sequences, recurrent_agent_module
 
 log = logging.getLogger(__name__)
 
@@ -72,9 +72,10 @@ __all__ = ["SPECS", "DoubleQMixerLoss", "ValueConfig", "build_iql", "build_qmix"
 
 
 @dataclass(frozen=True)
-class ValueConfig(ConfigBase, RecurrentFields):
+class ValueConfig(ConfigBase, RecurrentFields, CommFields):
     """Hyper-parameters of the value-based algorithms (IQL, VDN, QMIX); validated on construction.
-    ``agent_net``, ``gru_hidden`` and ``seq_len`` (:class:`~marl_trl.config.RecurrentFields`) choose MLP or GRU agents.
+    ``agent_net``, ``gru_hidden`` and ``seq_len`` (:class:`~marl_trl.config.RecurrentFields`) choose MLP or GRU agents;
+    ``comm`` (:class:`~marl_trl.config.CommFields`) lets the agents' Q-networks exchange messages.
 
     Frames are env transitions: one step of a batch of ``B`` envs is ``B`` frames.
     """
@@ -133,6 +134,7 @@ class ValueConfig(ConfigBase, RecurrentFields):
         self.check_choice("loss_function", LOSS_FUNCTIONS)
         self.check_choice("mixer_input", MIXER_INPUTS)
         self.check_recurrence()
+        self.check_comm()
         self.check_number("td_lambda", 0.0, 1.0, none_ok=True)
         self.check_bools("double_q", "standardise_rewards")
         self.check_ints("qplex_heads", "joint_hidden")
@@ -164,6 +166,9 @@ def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig,
     value_key = (group, "action_value") if value_key is None else value_key
     if cfg.agent_net == "gru":
         q_values = recurrent_agent_module(cfg, env, group, obs_dim, n_actions, out_key=value_key)
+    elif cfg.comm is not None:
+        q_values = TensorDictModule(agent_net(cfg, env, obs_dim, n_actions, n_agents, comm=True),
+                                    in_keys=[(group, "observation")], out_keys=[value_key])
     else:
         mlp = MultiAgentMLP(obs_dim + (n_agents if cfg.agent_id else 0), n_actions, n_agents, centralized=False,
                             share_params=cfg.share_params, device=env.device, depth=len(cfg.hidden_sizes),

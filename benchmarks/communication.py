@@ -1,0 +1,152 @@
+"""Learned communication on default-observation navigation: MAPPO with no messages, CommNet or TarMAC.
+
+    python benchmarks/communication.py --variants none tarmac-1 commnet-1 --seeds 0 1 2
+    python benchmarks/communication.py --variants tarmac-2 commnet-2 --seeds 0
+    python benchmarks/communication.py --picture            # the attention PNG of the last tarmac-1 seed-0 run
+    python benchmarks/communication.py --table              # rewrite the table from the JSON
+
+With the default observation an agent sees its own position and the landmarks, never the other agents, so no
+per-agent rule beats 0.741 normalized (``benchmarks/decentralised_rules.py``): covering distinct landmarks needs
+knowing where the others are heading. Messages can carry that. Every run is
+``marl_trl.train("mappo", env="navigation", seed=s, total_frames=F, comm=..., comm_rounds=K)`` (the preset
+``mappo-navigation``'s recipe plus the communication fields); its score is the held-out protocol of
+:func:`marl_trl.evaluation.heldout_evaluation` (2,000 unseen episodes, random and oracle on the same episodes).
+
+Runs are appended to ``benchmarks/results/communication.json`` one at a time; ``communication.md`` is the table.
+``--picture`` retrains nothing: it reruns the saved TarMAC policy (``results/communication_tarmac.pt``) on one
+held-out episode and draws, per step, who attends to whom (``results/communication_attention.png``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+from results_io import RESULTS, machine, save  # benchmarks/ is on sys.path
+
+import marl_trl
+from marl_trl.communication import CommAgentNet
+from marl_trl.stats import aggregate
+
+NAME = "communication"
+POLICY = RESULTS / "communication_tarmac.pt"
+
+
+def parse_variant(name: str) -> dict:
+    """``"none"`` / ``"commnet-2"`` / ``"tarmac-1"`` -> the config overrides."""
+    if name == "none":
+        return {}
+    kind, _, rounds = name.partition("-")
+    return {"comm": kind, "comm_rounds": int(rounds or 1)}
+
+
+def run_one(variant: str, seed: int, frames: int) -> tuple[dict, marl_trl.TrainResult]:
+    start = time.perf_counter()
+    result = marl_trl.train("mappo", env="navigation", seed=seed, total_frames=frames, progress=False, logger=None,
+                            **parse_variant(variant))
+    wall = time.perf_counter() - start
+    h = result.heldout
+    return {"variant": variant, "seed": seed, "frames": result.history[-1]["frames"], "wall_s": wall,
+            "threads": torch.get_num_threads(), "preset": result.preset, "heldout_mean": h["mean"],
+            "heldout_normalized_score": h["normalized_score"], "heldout_random": h["random"],
+            "heldout_oracle": h["oracle"]}, result
+
+
+def table(rows: list[dict], note: str = "") -> str:
+    lines = [f"Command: `python benchmarks/communication.py --variants <v> --seeds <s> --frames <F>` ({machine()}; "
+             f"torch threads {sorted({r['threads'] for r in rows})}). {note} MAPPO on navigation, default "
+             f"observation (agents cannot see each other; best per-agent rule 0.741), the `mappo-navigation` "
+             f"preset's recipe plus `comm` / `comm_rounds`. Held-out: 2,000 episodes on seed "
+             f"{marl_trl.evaluation.HELDOUT_SEED}, random and oracle on the same episodes.", "",
+             "| variant | frames | seeds | normalized per seed | normalized mean ± std | IQM [95% CI] "
+             "| wall s per run (mean / max) |", "|---|---:|---:|---|---:|---:|---:|"]
+    keys = sorted({(r["variant"], r["frames"]) for r in rows}, key=lambda k: (k[1], k[0]))
+    for variant, frames in keys:
+        rs = sorted((r for r in rows if (r["variant"], r["frames"]) == (variant, frames)), key=lambda r: r["seed"])
+        s = aggregate([r["heldout_normalized_score"] for r in rs])
+        per = " / ".join(f"{r['heldout_normalized_score']:.3f}" for r in rs)
+        walls = [r["wall_s"] for r in rs]
+        ci = f"{s['iqm']:.3f} [{s['ci_low']:.3f}, {s['ci_high']:.3f}]" if len(rs) > 1 else "—"
+        lines.append(f"| {variant} | {frames:,} | {len(rs)} ({', '.join(str(r['seed']) for r in rs)}) | {per} | "
+                     f"{s['mean']:.3f} ± {s['std']:.3f} | {ci} | {sum(walls) / len(walls):.0f} / {max(walls):.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def picture(episode_seed: int = marl_trl.evaluation.HELDOUT_SEED) -> None:
+    """Rerun the saved TarMAC policy on one held-out episode; draw the paths and the attention of every step."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    policy = torch.load(POLICY, weights_only=False)
+    net = next(m for m in policy.modules() if isinstance(m, CommAgentNet))
+    env = marl_trl.make_env("navigation", num_envs=1, seed=episode_seed)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(25, policy, break_when_any_done=False)
+    obs = td["agents", "observation"][0]  # [T, n, d]
+    attn = net.attention(obs)[0].numpy()  # first round, [T, n(receiver), n(sender)]
+    pos = obs[..., :2].numpy()
+    landmarks = pos[0][:, None] + obs[0, :, 2:].reshape(3, -1, 2).numpy()  # landmark_j - pos_i + pos_i
+    n, T = pos.shape[1], pos.shape[0]
+    fig, axes = plt.subplots(1, 1 + n, figsize=(4 * (1 + n), 4))
+    colours = plt.cm.tab10(np.arange(n))
+    ax = axes[0]
+    for i in range(n):
+        ax.plot(pos[:, i, 0], pos[:, i, 1], "-o", ms=2, color=colours[i], label=f"agent {i}")
+    ax.scatter(landmarks[0, :, 0], landmarks[0, :, 1], marker="x", s=80, c="k", label="landmarks")
+    ax.set_title(f"one held-out episode (seed {episode_seed})")
+    ax.legend(fontsize=7)
+    ax.set_aspect("equal")
+    for j in range(n):
+        ax = axes[1 + j]
+        for i in range(n):
+            ax.plot(range(T), attn[:, j, i], color=colours[i], label=f"from agent {i}" + (" (self)" if i == j else ""))
+        ax.set_ylim(0, 1)
+        ax.set_xlabel("step")
+        ax.set_title(f"agent {j} listens to (attention, round 1)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    out = RESULTS / "communication_attention.png"
+    fig.savefig(out, dpi=90)
+    print(f"wrote {out}; mean attention receiver x sender:\n{attn.mean(0).round(3)}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--variants", nargs="+", default=[], help="none, commnet-K, tarmac-K")
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--frames", type=int, default=600_000)
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--table", action="store_true")
+    ap.add_argument("--picture", action="store_true")
+    ap.add_argument("--note", default=None, help="how the sweep ran (load), kept in the JSON")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.picture:
+        picture()
+        return
+    path = RESULTS / f"{NAME}.json"
+    old = json.loads(path.read_text()) if path.exists() else {}
+    rows, note = old.get("rows", []), args.note if args.note is not None else old.get("note", "")
+    for variant in args.variants if not args.table else []:
+        parse_variant(variant)
+        for seed in args.seeds:
+            row, result = run_one(variant, seed, args.frames)
+            rows = [r for r in rows if (r["variant"], r["seed"], r["frames"]) != (variant, seed, row["frames"])]
+            rows.append(row)
+            print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
+            if variant == "tarmac-1" and seed == 0:
+                torch.save(result.policy, POLICY)
+            save(NAME, {"machine": machine(), "note": note, "rows": rows}, table(rows, note))
+    save(NAME, {"machine": machine(), "note": note, "rows": rows}, table(rows, note))
+    print(table(rows, note))
+
+
+if __name__ == "__main__":
+    main()
