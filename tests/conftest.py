@@ -61,3 +61,26 @@ def config_id(cfg) -> str:
 @pytest.fixture(params=ENV_CONFIGS, ids=[config_id(c) for c in ENV_CONFIGS])
 def env_config(request):
     return request.param
+
+
+def pytest_sessionstart(session):
+    """Worker processes (TorchRL's multi-process collectors, ``ParallelEnv``) start from a forkserver that has
+    imported torch, torchrl and marl_trl once, instead of each spawned worker importing them again (~10 s each on
+    these machines). The pickling contract is spawn's: what crosses to a worker must pickle either way."""
+    import multiprocessing as mp
+
+    method = os.environ.get("MARL_TRL_TEST_START_METHOD", "forkserver")
+    if method != "default":
+        mp.set_forkserver_preload(["torch", "torchrl", "tensordict", "envs", "marl_trl"])
+        mp.set_start_method(method, force=True)
+
+
+@pytest.fixture
+def spawn_workers():
+    """Python's default start method for TorchRL workers (``spawn``) in one test, as a user's run starts them."""
+    import multiprocessing as mp
+
+    before = mp.get_start_method(allow_none=True)
+    mp.set_start_method("spawn", force=True)
+    yield
+    mp.set_start_method(before, force=True)

@@ -213,8 +213,12 @@ def _exploding_env():
 
 
 @pytest.mark.parametrize("collector", ["multisync", "multiasync"])
-def test_a_dying_worker_raises_its_own_error_and_the_last_checkpoint_stays_intact(collector, tmp_path):
-    with pytest.raises(RuntimeError, match="collector worker 0 .* RuntimeError: the simulator exploded at step 26"):
+def test_a_dying_worker_raises_its_own_error_and_the_last_checkpoint_stays_intact(collector, tmp_path, request):
+    if collector == "multisync":
+        request.getfixturevalue("spawn_workers")  # one case starts its workers as a user's run does (spawn)
+    # every worker explodes at its 26th step; whichever reports first is named
+    with pytest.raises(RuntimeError, match=rf"collector worker [01] \({collector}\) failed with RuntimeError: "
+                                           r"the simulator exploded at step 26"):
         marl_trl.train("vdn", **{**TINY, "env": _exploding_env, "num_envs": None, "total_frames": 1600},
                        collector=collector, num_workers=2, log_dir=tmp_path, checkpoint_every=160)
     saved = load_checkpoint(tmp_path / "checkpoint.pt")
