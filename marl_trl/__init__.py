@@ -24,9 +24,10 @@ from .environments import (
 from .evaluation import evaluate, heldout_evaluation
 from .presets import list_presets
 from .recurrent import recurrent_env
+from .selfplay import LeagueResult, league
 from .training import TrainResult, train
 
-__all__ = ["TrainResult", "algorithms", "baselines", "build", "cap_episodes", "default_config", "default_group_map",
-           "episode_limit", "evaluate", "heldout_evaluation", "list_presets",
+__all__ = ["LeagueResult", "TrainResult", "algorithms", "baselines", "build", "cap_episodes", "default_config",
+           "default_group_map", "episode_limit", "evaluate", "heldout_evaluation", "league", "list_presets",
            "list_algorithms", "list_envs", "make_env", "mpe2_module", "recurrent_env", "train", "wrap_pettingzoo"]
 __version__ = "0.1.0"

@@ -1,8 +1,9 @@
-"""Command line: ``marl-trl train|eval|envs|algorithms|presets|demo`` (``python -m marl_trl ...`` works the same).
+"""Command line: ``marl-trl train|eval|league|envs|algorithms|presets|demo`` (``python -m marl_trl ...`` works too).
 
     marl-trl train mappo --env navigation --env-arg observe_agents=True    # the shipped preset of that triple
     marl-trl train qmix --env navigation --frames 300000 --seed 0 --log-dir runs/qmix-nav --set lr=1e-3
     marl-trl eval runs/qmix-nav/checkpoint.pt --episodes 2000
+    marl-trl league --env simple_tag --generations 4 --log-dir runs/league   # main agents, exploiters, PFSP
     marl-trl envs
     marl-trl algorithms
     marl-trl presets
@@ -14,6 +15,7 @@ import argparse
 import ast
 import json
 import sys
+from pathlib import Path
 
 
 def parse_assignment(text: str) -> tuple[str, object]:
@@ -67,6 +69,21 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("checkpoint")
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed", type=int, default=123)
+
+    lg = sub.add_parser("league", help="league self-play on a two-group env (PFSP opponents, main exploiters)")
+    lg.add_argument("--env", default="simple_tag")
+    lg.add_argument("--learner", action="append", default=[], type=parse_assignment, metavar="GROUP=ALGORITHM",
+                    help="a group's learner (repeatable; default mappo for every group)")
+    lg.add_argument("--generations", type=int, default=4)
+    lg.add_argument("--frames-per-generation", type=int, default=200_000)
+    lg.add_argument("--exploiter-frames", type=int, default=None)
+    lg.add_argument("--pfsp", default="hard", choices=["hard", "variance", "uniform"])
+    lg.add_argument("--eval-episodes", type=int, default=200)
+    lg.add_argument("--seed", type=int, default=0)
+    lg.add_argument("--log-dir", default="runs/league")
+    lg.add_argument("--resume", action="store_true", help="continue the league in --log-dir")
+    lg.add_argument("--set", action="append", default=[], type=parse_assignment, metavar="KEY=VALUE",
+                    help="config override of every learner (repeatable)")
 
     sub.add_parser("envs", help="list the registered envs")
     sub.add_parser("algorithms", help="list the registered algorithms")
@@ -123,6 +140,15 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "eval":
         out = marl_trl.evaluate(args.checkpoint, episodes=args.episodes, seed=args.seed)
         print(json.dumps(out, indent=2))
+        return 0
+    if args.command == "league":
+        out = marl_trl.league(env=args.env, learners=dict(args.learner) or None, generations=args.generations,
+                              frames_per_generation=args.frames_per_generation,
+                              exploiter_frames=args.exploiter_frames, pfsp=args.pfsp,
+                              eval_episodes=args.eval_episodes, seed=args.seed, log_dir=args.log_dir,
+                              resume=args.resume, overrides=dict(args.set), progress=True)
+        print((Path(out.log_dir) / "payoff.md").read_text())
+        print(json.dumps(out.checks, indent=2))
         return 0
     if args.command == "demo":
         from marl_trl.demo import run_demo

@@ -11,17 +11,21 @@ path into its policy module before any builder runs, so nothing here needs the t
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from typing import Any
 
+import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from torch import nn
 from torchrl.envs import EnvBase
 
 from ..checkpoint import POLICY_PLACEHOLDER, checkpointable_plan
 from ..environments import group_map
 from ..models import RandomActions
 
-__all__ = ["FIXED_POLICIES", "POLICY_PLACEHOLDER", "PlanEntry", "check_group_algorithms", "checkpointable_plan",
-           "group_module", "group_plan", "is_fixed", "make_fixed_policy"]
+__all__ = ["FIXED_POLICIES", "POLICY_PLACEHOLDER", "OpponentPool", "PlanEntry", "check_group_algorithms",
+           "checkpointable_plan", "group_module", "group_plan", "is_fixed", "make_fixed_policy"]
 
 #: what a plan may give a group: an algorithm name, "random", a checkpoint path (.pt) or a TorchRL policy module
 PlanEntry = str | os.PathLike | TensorDictModuleBase
@@ -102,3 +106,57 @@ def make_fixed_policy(env: EnvBase, group: str, kind: Any = "random") -> TensorD
                          f"a checkpoint path (.pt) or a policy module.")
     spec = env.full_action_spec_unbatched[group, "action"]
     return TensorDictModule(RandomActions(spec), in_keys=[(group, "observation")], out_keys=[(group, "action")])
+
+
+class OpponentPool(TensorDictModuleBase):
+    """One group played by several frozen policies at once, each env row by one of them: row ``i`` of a batch is
+    played by ``policies[assignment[i % rows]]``, the assignment drawn once (``weights``, seeded) — a mixture of
+    opponents in every collected batch (league play: :func:`marl_trl.league.league` draws the weights by PFSP).
+
+    Every policy reads the rows it plays and writes ``(group, "action")``; only that key is written back. The
+    policies must be feed-forward (a recurrent one would need its hidden state carried per row).
+
+    >>> import envs
+    >>> env = envs.make_env("simple_tag", num_envs=4, seed=0)
+    >>> pool = OpponentPool([make_fixed_policy(env, "agents")] * 2, "agents", weights=[0.5, 0.5], rows=4)
+    >>> pool(env.reset())["agents", "action"].shape, pool.assignment.shape
+    (torch.Size([4, 1]), torch.Size([4]))
+    """
+
+    def __init__(self, policies: Sequence[TensorDictModuleBase], group: str, weights: Sequence[float] | None = None,
+                 rows: int = 1, seed: int = 0) -> None:
+        super().__init__()
+        policies = list(policies)
+        if not policies:
+            raise ValueError(f"OpponentPool needs at least one policy for group {group!r}.")
+        for p in policies:
+            if (group, "action") not in p.out_keys or any(isinstance(k, tuple) and k[0] == "next" for k in p.out_keys):
+                raise ValueError(f"OpponentPool: every policy must be a feed-forward module writing ({group!r}, "
+                                 f"'action'); one writes {p.out_keys}.")
+        w = torch.full((len(policies),), 1.0 / len(policies)) if weights is None else torch.as_tensor(
+            weights, dtype=torch.float64)
+        if w.shape != (len(policies),) or (w < 0).any() or not w.sum() > 0:
+            raise ValueError(f"OpponentPool weights must be {len(policies)} non-negative numbers with a positive "
+                             f"sum, got {weights!r}.")
+        self.group, self.policies = group, nn.ModuleList(policies)
+        self.in_keys = list(dict.fromkeys(k for p in policies for k in p.in_keys))
+        self.out_keys = [(group, "action")]
+        gen = torch.Generator().manual_seed(int(seed))
+        self.register_buffer("assignment", torch.multinomial(w, int(rows), replacement=True, generator=gen))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.batch_dims < 1:
+            raise ValueError("OpponentPool plays batched envs: the tensordict needs a batch dimension (env rows).")
+        rows = tensordict.batch_size[0]
+        who = self.assignment[torch.arange(rows) % self.assignment.numel()]
+        out = None
+        for k, policy in enumerate(self.policies):
+            sel = who == k
+            if not sel.any():
+                continue
+            action = policy(tensordict[sel].select(*policy.in_keys, strict=False))[self.group, "action"]
+            if out is None:
+                out = action.new_zeros((rows, *action.shape[1:]))
+            out[sel] = action
+        tensordict.set((self.group, "action"), out)
+        return tensordict

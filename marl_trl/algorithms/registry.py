@@ -26,7 +26,7 @@ from ..checkpoint import env_signature, load_checkpoint, load_losses
 from ..environments import group_map
 from ..presets import Preset, find_preset, get_preset
 from . import coma, maddpg, mappo, masac, successors, value
-from .groups import FIXED_POLICIES, PlanEntry, checkpointable_plan, group_module, is_fixed
+from .groups import FIXED_POLICIES, POLICY_PLACEHOLDER, PlanEntry, checkpointable_plan, group_module, is_fixed
 from .parts import AlgorithmParts, AlgorithmSpec, action_space_of
 
 __all__ = ["ALGORITHMS", "build", "check_compatible", "default_config", "get_spec", "group_policy_from_checkpoint",
@@ -297,8 +297,18 @@ def _with_checkpoint_policies(config: Any, env: EnvBase) -> Any:
 
 def group_policy_from_checkpoint(path: str | os.PathLike, env: EnvBase, group: str) -> TensorDictModuleBase:
     """The greedy module of ``group`` in the policy of the marl-trl checkpoint at ``path`` (frozen: no gradients),
-    for an env of the checkpoint's layout; what a plan entry ``{group: "run/checkpoint.pt"}`` plays."""
-    policy, _ = policy_from_checkpoint(load_checkpoint(path), env, path=path)
+    for an env of the checkpoint's layout; what a plan entry ``{group: "run/checkpoint.pt"}`` plays. The other
+    groups of that run may have been held to policy objects (which a checkpoint does not store): they are rebuilt
+    as random placeholders, since only ``group``'s module is returned."""
+    ckpt = load_checkpoint(path)
+    plan = ckpt["config"].get("group_algorithms") or {}
+    if plan.get(group) == POLICY_PLACEHOLDER:
+        raise ValueError(f"checkpoint {path}: group {group!r} was held to a policy object in that run, which a "
+                         f"checkpoint does not store; there is no {group!r} policy to load.")
+    if POLICY_PLACEHOLDER in plan.values():
+        ckpt = {**ckpt, "config": {**ckpt["config"], "group_algorithms": {
+            g: "random" if a == POLICY_PLACEHOLDER else a for g, a in plan.items()}}}
+    policy, _ = policy_from_checkpoint(ckpt, env, path=path)
     module = group_module(policy, group)
     if module is None:
         raise ValueError(f"checkpoint {path} holds no policy for group {group!r} (its policy writes "
