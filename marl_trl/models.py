@@ -13,6 +13,9 @@ envs or losses.
 - :class:`OneHotActions` — integer actions turned into one-hots in front of a critic.
 - :class:`GumbelSoftmaxAction` — straight-through Gumbel-softmax action head (MADDPG on discrete actions).
 - :class:`RandomActions` — uniform random actions of an action spec (a fixed, non-learning group).
+
+The learned-communication networks (``CommNet``, ``TarMAC``, ``CommAgentNet``) live beside, in
+:mod:`marl_trl.communication`, built on :class:`AgentIdEncoder` from here.
 """
 
 from __future__ import annotations
