@@ -1,10 +1,16 @@
 """Learned communication between the agents of a group: plain ``nn.Module``s over ``[*B, n_agents, d]`` hidden states.
 
 - :class:`CommNet` (Sukhbaatar et al. 2016): each round, every agent receives the *mean* of the other agents'
-  hidden states and mixes it into its own, ``h_j <- act(H_k h_j + C_k mean_{i != j} h_i)``.
+  hidden states and mixes it into its own, ``h_j <- h_j + act(H_k h_j + C_k mean_{i != j} h_i)``.
 - :class:`TarMAC` (Das et al. 2019): each round, every agent emits a signature (key) ``k_i`` and a message ``v_i``;
   each receiver attends with its own query ``q_j``, ``a_ji = softmax_i(q_j . k_i / sqrt(d_k))``, and mixes
-  ``c_j = sum_i a_ji v_i`` into its state, ``h_j <- act(H_k h_j + C_k c_j)``. The attention says who listens to whom.
+  ``c_j = sum_i a_ji v_i`` into its state, ``h_j <- h_j + act(H_k h_j + C_k c_j)``. The attention says who listens
+  to whom.
+
+The update is residual and its weights ``H_k``, ``C_k`` start at zero, so an untrained communicating agent computes
+exactly what the same network without messages would, and the messages' weight grows only as far as it helps. (The
+papers' plain update, ``h_j <- act(H h_j + C c_j)``, learned slower than no messages at all on navigation:
+``benchmarks/results/communication.md``.)
 - :class:`CommAgentNet`: a per-agent encoder (observation plus one-hot id), ``rounds`` of one of the two, a
   per-agent head. It is what ``comm="commnet" | "tarmac"`` gives the MAPPO/IPPO actors and the value family's
   Q-networks (:mod:`marl_trl.algorithms`); a TorchRL user wraps it in a ``TensorDictModule`` like any other net.
@@ -46,6 +52,16 @@ def _check(h: torch.Tensor, mask: torch.Tensor | None, name: str) -> None:
                          f"got {mask.dtype} {tuple(mask.shape)}.")
 
 
+@torch.no_grad()
+def _zero(*layer_lists: nn.ModuleList) -> None:
+    """Zero the residual update's weights: every round starts as the identity (no message effect)."""
+    for layers in layer_lists:
+        for layer in layers:
+            layer.weight.zero_()
+            if layer.bias is not None:
+                layer.bias.zero_()
+
+
 def neighbours(position: torch.Tensor, comm_range: float) -> torch.Tensor:
     """``position [*B, n, 2] -> mask [*B, n, n]``: ``mask[..., j, i]`` is ``‖p_i − p_j‖ <= comm_range`` (so every
     agent hears itself).
@@ -64,6 +80,9 @@ class CommNet(nn.Module):
     >>> layer(torch.zeros(3, 2, 4)).shape
     torch.Size([3, 2, 4])
     >>> h = torch.randn(1, 3, 4)
+    >>> torch.equal(layer(h), h)  # untrained: the residual update starts at zero
+    True
+    >>> _ = [torch.nn.init.normal_(w) for w in layer.parameters()]
     >>> alone = torch.eye(3, dtype=torch.bool)  # everyone hears only itself: no message reaches anyone
     >>> torch.allclose(layer(h, alone)[0, 0], layer(h[:, :1])[0, 0])
     True
@@ -76,6 +95,7 @@ class CommNet(nn.Module):
         self.own = nn.ModuleList(nn.Linear(dim, dim, device=device) for _ in range(self.rounds))
         self.heard = nn.ModuleList(nn.Linear(dim, dim, bias=False, device=device) for _ in range(self.rounds))
         self.activation = activation_class()
+        _zero(self.own, self.heard)
 
     def forward(self, h: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         _check(h, mask, "CommNet")
@@ -85,7 +105,7 @@ class CommNet(nn.Module):
         weights = hears.to(h.dtype)
         weights = weights / weights.sum(-1, keepdim=True).clamp(min=1.0)  # the mean over who j hears
         for own, heard in zip(self.own, self.heard, strict=True):
-            h = self.activation(own(h) + heard(weights @ h))
+            h = h + self.activation(own(h) + heard(weights @ h))
         return h
 
     def extra_repr(self) -> str:
@@ -116,6 +136,7 @@ class TarMAC(nn.Module):
         self.key, self.query, self.value = layers(key_dim, False), layers(key_dim, False), layers(dim)
         self.own, self.heard = layers(dim), layers(dim, False)
         self.activation = activation_class()
+        _zero(self.own, self.heard)
 
     def _rounds(self, h: torch.Tensor, mask: torch.Tensor | None):
         _check(h, mask, "TarMAC")
@@ -126,7 +147,7 @@ class TarMAC(nn.Module):
             if mask is not None:
                 scores = scores.masked_fill(~mask, float("-inf"))
             attention = scores.softmax(-1)
-            h = self.activation(self.own[k](h) + self.heard[k](attention @ self.value[k](h)))
+            h = h + self.activation(self.own[k](h) + self.heard[k](attention @ self.value[k](h)))
             yield h, attention
 
     def forward(self, h: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:

@@ -15,23 +15,34 @@ from marl_trl.communication import CommAgentNet, CommNet, TarMAC, neighbours
 from marl_trl.models import AgentNet
 
 
+def trained(module):
+    """The module with random update weights (they start at zero: an untrained layer passes its input through)."""
+    torch.manual_seed(5)
+    with torch.no_grad():
+        for name, p in module.named_parameters():
+            if ".own." in f".{name}" or ".heard." in f".{name}":
+                p.normal_(0.0, 0.5)
+    return module
+
+
 def test_commnet_message_is_the_mean_of_the_others():
     torch.manual_seed(0)
-    layer = CommNet(4, rounds=1)
+    layer = trained(CommNet(4, rounds=1))
     h = torch.randn(2, 3, 5, 4)  # two batch dims
     others_mean = (h.sum(-2, keepdim=True) - h) / 4
-    expected = layer.activation(layer.own[0](h) + layer.heard[0](others_mean))
+    expected = h + layer.activation(layer.own[0](h) + layer.heard[0](others_mean))
     torch.testing.assert_close(layer(h), expected)
 
 
 def test_commnet_mask_restricts_the_mean():
     torch.manual_seed(0)
-    layer = CommNet(3, rounds=1)
+    layer = trained(CommNet(3, rounds=1))
     h = torch.randn(1, 3, 3)
     mask = torch.tensor([[[True, True, False], [True, True, True], [False, True, True]]])
     out = layer(h, mask)
-    expected0 = layer.activation(layer.own[0](h[0, 0]) + layer.heard[0](h[0, 1]))  # agent 0 hears agent 1 only
-    expected1 = layer.activation(layer.own[0](h[0, 1]) + layer.heard[0]((h[0, 0] + h[0, 2]) / 2))
+    own = layer.own[0]
+    expected0 = h[0, 0] + layer.activation(own(h[0, 0]) + layer.heard[0](h[0, 1]))  # agent 0 hears agent 1 only
+    expected1 = h[0, 1] + layer.activation(own(h[0, 1]) + layer.heard[0]((h[0, 0] + h[0, 2]) / 2))
     torch.testing.assert_close(out[0, 0], expected0)
     torch.testing.assert_close(out[0, 1], expected1)
 
@@ -55,6 +66,7 @@ def test_tarmac_attention_is_a_masked_softmax_over_senders():
 
 @pytest.mark.parametrize("layer", [CommNet(4), TarMAC(4, key_dim=2)], ids=["commnet", "tarmac"])
 def test_comm_layers_are_permutation_equivariant_and_check_shapes(layer):
+    layer = trained(layer)
     torch.manual_seed(1)
     h = torch.randn(7, 3, 4)
     perm = torch.tensor([2, 0, 1])
@@ -74,10 +86,11 @@ def test_an_agent_hears_the_others_only_within_range(comm):
     x[..., :2] = torch.tensor([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0]])  # positions 3 apart
     y = x.clone()
     y[:, 1:, 2:] += 1.0  # the other agents' non-position inputs change
-    near = CommAgentNet(6, 4, n_agents=3, comm=comm, hidden_sizes=(8, 8), comm_range=1.0)
+    near = trained(CommAgentNet(6, 4, n_agents=3, comm=comm, hidden_sizes=(8, 8), comm_range=1.0))
     torch.testing.assert_close(near(x)[:, 0], near(y)[:, 0])
     everyone = CommAgentNet(6, 4, n_agents=3, comm=comm, hidden_sizes=(8, 8))
-    assert not torch.allclose(everyone(x)[:, 0], everyone(y)[:, 0])
+    torch.testing.assert_close(everyone(x)[:, 0], everyone(y)[:, 0])  # untrained: the messages start silent
+    assert not torch.allclose(trained(everyone)(x)[:, 0], everyone(y)[:, 0])
 
 
 def test_neighbours_and_bad_position_index():
