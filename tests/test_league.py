@@ -168,3 +168,14 @@ def test_league_refuses_bad_input_before_training(kwargs, match, tmp_path):
 def test_tag_outcome_counts_an_episode_with_a_catch_as_won():
     r = {"adversaries": torch.tensor([0.0, 10.0, 35.0]), "agents": torch.zeros(3)}
     assert tag_outcome(r).tolist() == [0.0, 1.0, 1.0]
+
+
+def test_the_cli_runs_a_league_and_prints_its_payoff(tmp_path, capsys):
+    from marl_trl.cli import main
+
+    code = main(["league", "--generations", "1", "--frames-per-generation", "200", "--eval-episodes", "4",
+                 "--log-dir", str(tmp_path), "--set", "frames_per_batch=200", "--set", "minibatch_size=100",
+                 "--set", "num_epochs=1", "--set", "hidden_sizes=(8,)"])
+    out = capsys.readouterr().out
+    assert code == 0 and "| adversaries-main-g0 (" in out and '"final_prey_improves"' in out
+    assert json.loads((tmp_path / "league.json").read_text())["args"]["overrides"]["hidden_sizes"] == [8]
