@@ -106,7 +106,7 @@ def picture(episode_seed: int = marl_trl.evaluation.HELDOUT_SEED) -> None:
         ax = axes[1 + j]
         for i in range(n):
             ax.plot(range(T), attn[:, j, i], color=colours[i], label=f"from agent {i}" + (" (self)" if i == j else ""))
-        ax.set_ylim(0, 1)
+        ax.set_ylim(-0.03, 1.03)
         ax.set_xlabel("step")
         ax.set_title(f"agent {j} listens to (attention, round 1)")
         ax.legend(fontsize=7)
@@ -125,15 +125,21 @@ def main() -> None:
     ap.add_argument("--table", action="store_true")
     ap.add_argument("--picture", action="store_true")
     ap.add_argument("--note", default=None, help="how the sweep ran (load), kept in the JSON")
+    ap.add_argument("--out", default=NAME, help="results name (a sweep beside another writes its own file)")
+    ap.add_argument("--merge", nargs="+", default=[], help="results names to merge into --out (with --table)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.picture:
         picture()
         return
-    path = RESULTS / f"{NAME}.json"
+    path = RESULTS / f"{args.out}.json"
     old = json.loads(path.read_text()) if path.exists() else {}
     rows, note = old.get("rows", []), args.note if args.note is not None else old.get("note", "")
+    for name in args.merge:
+        extra = json.loads((RESULTS / f"{name}.json").read_text())["rows"]
+        keys = {(r["variant"], r["seed"], r["frames"]) for r in extra}
+        rows = [r for r in rows if (r["variant"], r["seed"], r["frames"]) not in keys] + extra
     for variant in args.variants if not args.table else []:
         parse_variant(variant)
         for seed in args.seeds:
@@ -143,8 +149,8 @@ def main() -> None:
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
             if variant == "tarmac-1" and seed == 0:
                 torch.save(result.policy, POLICY)
-            save(NAME, {"machine": machine(), "note": note, "rows": rows}, table(rows, note))
-    save(NAME, {"machine": machine(), "note": note, "rows": rows}, table(rows, note))
+            save(args.out, {"machine": machine(), "note": note, "rows": rows}, table(rows, note))
+    save(args.out, {"machine": machine(), "note": note, "rows": rows}, table(rows, note))
     print(table(rows, note))
 
 
