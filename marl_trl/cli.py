@@ -79,6 +79,7 @@ def _parser() -> argparse.ArgumentParser:
     lg.add_argument("--exploiter-frames", type=int, default=None)
     lg.add_argument("--pfsp", default="hard", choices=["hard", "variance", "uniform"])
     lg.add_argument("--eval-episodes", type=int, default=200)
+    lg.add_argument("--num-envs", type=int, default=96, help="batched envs of every learner's runs")
     lg.add_argument("--seed", type=int, default=0)
     lg.add_argument("--log-dir", default="runs/league")
     lg.add_argument("--resume", action="store_true", help="continue the league in --log-dir")
@@ -146,6 +147,7 @@ def _run(args: argparse.Namespace) -> int:
                               frames_per_generation=args.frames_per_generation,
                               exploiter_frames=args.exploiter_frames, pfsp=args.pfsp,
                               eval_episodes=args.eval_episodes, seed=args.seed, log_dir=args.log_dir,
+                              num_envs=args.num_envs,
                               resume=args.resume, overrides=dict(args.set), progress=True)
         print((Path(out.log_dir) / "payoff.md").read_text())
         print(json.dumps(out.checks, indent=2))

@@ -71,7 +71,7 @@ def pytest_sessionstart(session):
 
     method = os.environ.get("MARL_TRL_TEST_START_METHOD", "forkserver")
     if method != "default":
-        mp.set_forkserver_preload(["torch", "torchrl", "tensordict", "envs", "marl_trl"])
+        mp.set_forkserver_preload(["torch", "torchrl", "tensordict", "envs", "marl_trl", "lbforaging"])
         mp.set_start_method(method, force=True)
 
 

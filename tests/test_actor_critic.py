@@ -325,16 +325,17 @@ def test_nan_networks_never_overwrite_the_last_good_checkpoint(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------------- learning test
-#: tuned for a 2-core CPU (see benchmarks/train_actor_critic.py): 144k frames take about 25 s there. Measured final
-#: greedy normalized scores, seeds 0/1/2: 0.476 / 0.465 / 0.516 (random 0, oracle 1).
+#: tuned for a 2-core CPU (see benchmarks/train_actor_critic.py). Measured final greedy normalized scores: 144k frames,
+#: seeds 0/1/2: 0.476 / 0.465 / 0.516 (earlier protocol); 96k frames, seed 0, held-out: 0.432 in 43 s of training
+#: (1 thread, quiet machine; 144k took 64-72 s, over the minute the test promises).
 NAV_FAST = RECIPES["ppo_fast"]
 
 
 @pytest.mark.slow
 def test_mappo_clearly_beats_random_on_navigation_within_a_minute():
     # the defaults are the shipped preset (mappo-navigation: the ppo_fast recipe), on a smaller budget
-    result = marl_trl.train("mappo", env="navigation", total_frames=144_000, seed=0, eval_episodes=200,
-                            eval_every=144_000, progress=False, logger=None)
+    result = marl_trl.train("mappo", env="navigation", total_frames=96_000, seed=0, eval_episodes=200,
+                            eval_every=96_000, progress=False, logger=None)
     assert result.preset == "mappo-navigation" and result.config.lr == NAV_FAST["lr"]
     assert result.eval_return > result.heldout["random"]  # on the same 2,000 held-out episodes
     assert result.normalized_score > 0.35, f"normalized score {result.normalized_score:.3f}"

@@ -123,17 +123,25 @@ def test_forgetting_checks_read_the_payoff():
 TINY = {"frames_per_batch": 200, "minibatch_size": 100, "num_epochs": 1, "hidden_sizes": (16, 16)}
 
 
-def test_a_tiny_league_trains_rates_reports_and_resumes_as_a_whole(tmp_path):
+def test_a_tiny_league_trains_rates_reports_and_resumes_as_a_whole(tmp_path, capsys):
+    """Two generations from the command line, a third through the Python API (resume)."""
+    from marl_trl.cli import main
+
     kw = dict(generations=2, frames_per_generation=400, exploiter_frames=200, eval_episodes=8, num_envs=8,
               log_dir=tmp_path, overrides=TINY)
-    out = marl_trl.league(**kw)
+    code = main(["league", "--generations", "2", "--frames-per-generation", "400", "--exploiter-frames", "200",
+                 "--eval-episodes", "8", "--num-envs", "8", "--log-dir", str(tmp_path)]
+                + [a for k, v in TINY.items() for a in ("--set", f"{k}={v}")])
+    printed = capsys.readouterr().out
+    assert code == 0 and "| adversaries-main-g1 (" in printed and '"final_prey_improves"' in printed
+    out = marl_trl.selfplay.LeagueResult(**json.loads((tmp_path / "league.json").read_text()))
     assert sorted(out.entries) == sorted(
         [f"{g}-{r}" for g in ("adversaries", "agents") for r in ("random", "main-g0", "main-g1", "exploiter-g1")])
     assert len(out.payoff) == 16 and len(out.ratings_history) == 3  # 4 x 4 match-ups; random, g0, g1
     assert all(r["episodes"] == 8 and 0 <= r["wins"] <= 8 for r in out.payoff)
     for f in ("league.json", "payoff.md", "payoff.png", "ratings.png", "pool/agents-exploiter-g1.pt"):
         assert (tmp_path / f).is_file(), f
-    assert set(out.checks) >= {"final_main_keeps_up", "final_prey_improves", "final_vs_final"}
+    assert out.args["overrides"]["hidden_sizes"] == [16, 16]
     # the main's run was resumed, not restarted: its checkpoint holds both generations' frames
     main = torch.load(tmp_path / "runs" / "adversaries-main" / "checkpoint.pt", weights_only=True)
     assert main["frames"] == 800
@@ -147,6 +155,7 @@ def test_a_tiny_league_trains_rates_reports_and_resumes_as_a_whole(tmp_path):
     before = json.loads((tmp_path / "league.json").read_text())
     more = marl_trl.league(**{**kw, "generations": 3}, resume=True)
     assert "adversaries-main-g2" in more.entries and len(more.ratings_history) == 4
+    assert set(more.checks) >= {"final_main_keeps_up", "final_prey_improves", "final_vs_final"}
     assert more.payoff[:16] == before["payoff"]  # earlier matches are kept, not replayed
     with pytest.raises(ValueError, match="other arguments"):
         marl_trl.league(**{**kw, "frames_per_generation": 800}, resume=True)
@@ -169,13 +178,3 @@ def test_tag_outcome_counts_an_episode_with_a_catch_as_won():
     r = {"adversaries": torch.tensor([0.0, 10.0, 35.0]), "agents": torch.zeros(3)}
     assert tag_outcome(r).tolist() == [0.0, 1.0, 1.0]
 
-
-def test_the_cli_runs_a_league_and_prints_its_payoff(tmp_path, capsys):
-    from marl_trl.cli import main
-
-    code = main(["league", "--generations", "1", "--frames-per-generation", "200", "--eval-episodes", "4",
-                 "--log-dir", str(tmp_path), "--set", "frames_per_batch=200", "--set", "minibatch_size=100",
-                 "--set", "num_epochs=1", "--set", "hidden_sizes=(8,)"])
-    out = capsys.readouterr().out
-    assert code == 0 and "| adversaries-main-g0 (" in out and '"final_prey_improves"' in out
-    assert json.loads((tmp_path / "league.json").read_text())["args"]["overrides"]["hidden_sizes"] == [8]

@@ -58,6 +58,7 @@ def test_qtran_losses_follow_the_definitions_on_a_hand_built_batch():
 
 @pytest.mark.parametrize("name, weighting", [("ow_qmix", "optimistic"), ("cw_qmix", "central")])
 def test_weighted_qmix_weights_are_one_or_alpha_by_its_rule(name, weighting):
+    torch.manual_seed(0)  # the networks' init: unseeded, whatever ran before in the worker decided the batch
     env = envs.make_env("matrix", preset="qtran", num_envs=64, seed=0)
     parts = build(name, env, hidden_sizes=(8,), eps_init=1.0, eps_end=1.0, wqmix_alpha=0.25)
     loss = parts.loss
