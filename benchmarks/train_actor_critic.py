@@ -30,6 +30,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 import marl_trl
 from marl_trl.algorithms.groups import make_fixed_policy
 from marl_trl.evaluation import episode_returns
+from marl_trl.payoff import CATCH_REWARD  # simple_tag: +10 per adversary/prey contact per step
 from marl_trl.presets import RECIPES
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -65,7 +66,6 @@ RUNS: dict[str, tuple] = {
                             (40_000, 400_000)),
     "pd-ippo": ("ippo", "matrix", {"preset": "prisoners_dilemma"}, PD, (25_000, 200_000)),
 }
-CATCH_REWARD = 10.0  # simple_tag: every adversary gets +10 per adversary/prey contact per step
 
 
 def _group_policy(result, env, group: str):

@@ -35,7 +35,7 @@ import torch
 from torch import nn
 from torchrl.modules import MultiAgentMLP
 
-from .models import AgentIdEncoder
+from .models import AgentIdEncoder, scale_output_layer
 
 __all__ = ["COMM_KINDS", "CommAgentNet", "CommNet", "TarMAC", "neighbours"]
 
@@ -221,9 +221,6 @@ class CommAgentNet(nn.Module):
             raise ValueError(f"attention() is TarMAC's; this net communicates with {self.comm_kind!r}.")
         return self.comm.attention(*self._encode(x))
 
-    @torch.no_grad()
     def scale_last_layer(self, gain: float) -> None:
         """Multiply the head's weights by ``gain`` and zero its bias (MAPPO's small policy-head init)."""
-        last = max(self.head.params.keys(), key=int)
-        self.head.params[last]["weight"].mul_(gain)
-        self.head.params[last]["bias"].zero_()
+        scale_output_layer(self.head, gain)

@@ -28,7 +28,7 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MLP, MultiAgentMLP
 
 __all__ = ["AgentIdEncoder", "AgentNet", "AgentStateNet", "CentralNet", "CounterfactualCritic", "Denormalized",
-           "GumbelSoftmaxAction", "MultiAgentGRU", "OneHotActions", "RandomActions"]
+           "GumbelSoftmaxAction", "MultiAgentGRU", "OneHotActions", "RandomActions", "scale_output_layer"]
 
 
 class AgentIdEncoder(nn.Module):
@@ -85,12 +85,17 @@ class AgentNet(nn.Module):
         x = torch.cat(inputs, -1) if len(inputs) > 1 else inputs[0]
         return self.mlp(self.id(x) if self.id is not None else x)
 
-    @torch.no_grad()
     def scale_last_layer(self, gain: float) -> None:
         """Multiply the output layer's weights by ``gain`` (MAPPO's small policy-head init, gain 0.01)."""
-        last = max(self.mlp.params.keys(), key=int)
-        self.mlp.params[last]["weight"].mul_(gain)
-        self.mlp.params[last]["bias"].zero_()
+        scale_output_layer(self.mlp, gain)
+
+
+@torch.no_grad()
+def scale_output_layer(mlp: MultiAgentMLP, gain: float) -> None:
+    """Multiply a ``MultiAgentMLP``'s output layer weights by ``gain`` and zero its bias (every agent's copy)."""
+    last = max(mlp.params.keys(), key=int)
+    mlp.params[last]["weight"].mul_(gain)
+    mlp.params[last]["bias"].zero_()
 
 
 class MultiAgentGRU(nn.Module):

@@ -9,15 +9,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["forgetting_checks", "payoff_markdown", "payoff_matrix", "plot_payoff", "plot_ratings", "write_report"]
+__all__ = ["CATCH_REWARD", "forgetting_checks", "payoff_markdown", "payoff_matrix", "plot_payoff", "plot_ratings",
+           "write_report"]
 
-#: simple_tag: adversary return per catch (one adversary/prey contact in one step)
-_CATCH = 10.0
+#: simple_tag: every adversary gets +10 per adversary/prey contact per step, so its return / 10 counts catches
+CATCH_REWARD = 10.0
 
 
 def _value_name(state: dict) -> tuple[str, float]:
     first = state["args"]["groups"][0]
-    return ("catches per episode", _CATCH) if state["args"]["env"] == "simple_tag" else (f"{first} return", 1.0)
+    return ("catches per episode", CATCH_REWARD) if state["args"]["env"] == "simple_tag" else (f"{first} return", 1.0)
 
 
 def _order(state: dict, group: str) -> list[str]:

@@ -43,15 +43,13 @@ from .algorithms.groups import OpponentPool, make_fixed_policy
 from .algorithms.registry import group_policy_from_checkpoint
 from .environments import group_map, make_env
 from .episodes import episode_returns
-from .payoff import write_report
+from .payoff import CATCH_REWARD, write_report
 from .presets import RECIPES
 from .ratings import PFSP_KINDS, elo_ratings, pfsp_weights
 from .training import train
 
 __all__ = ["CATCH_REWARD", "LeagueResult", "league", "tag_outcome"]
 
-#: simple_tag: every adversary gets +10 per adversary/prey contact per step, so its return / 10 counts catches
-CATCH_REWARD = 10.0
 #: the measured recipe (presets.toml) each learner trains with unless ``overrides`` says otherwise
 LEARNER_RECIPES = {"mappo": "ppo_fast", "ippo": "ppo_fast", "maddpg": "ddpg_fast", "iddpg": "ddpg_fast",
                    "masac": "sac_fast", "isac": "sac_fast"}
