@@ -1,4 +1,5 @@
-# marl-trl: `make demo` runs the main job, `make test` the default test suite, `make bench` the env benchmark.
+# marl-trl: `make demo` runs the main job, `make test` the default test suite, `make test-slow` the learning tests that
+# reproduce paper results (pytest's `slow` marker; CI runs both), `make bench` the env benchmark.
 # All three install the tested dependency set pinned in requirements.lock; `make lock` regenerates it from
 # pyproject.toml, `make test-latest` runs the suite on the newest versions pyproject allows (a separate venv).
 PYTHON ?= python3
@@ -14,7 +15,7 @@ TEST_WORKERS ?= auto
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 
-.PHONY: venv install install-test install-bench test demo bench lock test-latest clean
+.PHONY: venv install install-test install-bench test test-slow demo bench lock test-latest clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -33,7 +34,10 @@ install-bench: venv
 	$(PIP) install --quiet -c $(LOCK) -e ".[bench]"
 
 test: install-test
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "not slow"
+
+test-slow: install-test
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m slow
 
 demo: install
 	$(PY) -m marl_trl demo
