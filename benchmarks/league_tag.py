@@ -22,22 +22,18 @@ import time
 
 import torch
 from results_io import RESULTS, machine  # benchmarks/ is on sys.path
-from tensordict.nn import TensorDictSequential
 
 import marl_trl
 from marl_trl.algorithms.groups import group_module
 from marl_trl.algorithms.registry import group_policy_from_checkpoint
-from marl_trl.episodes import episode_returns
 from marl_trl.presets import RECIPES
-from marl_trl.selfplay import CATCH_REWARD
+from marl_trl.selfplay import CATCH_REWARD, play_match
 
 OUT = RESULTS / "league"
 
 
 def catches(adversaries, prey, env, seed: int) -> float:
-    torch.manual_seed(seed)
-    r = episode_returns(env, TensorDictSequential(adversaries, prey), env.batch_size[0], seed=seed, one_per_row=True)
-    return float(r["adversaries"].mean()) / CATCH_REWARD
+    return float(play_match([adversaries, prey], env, seed)["adversaries"].mean()) / CATCH_REWARD
 
 
 def main() -> None:

@@ -48,7 +48,7 @@ from .presets import RECIPES
 from .ratings import PFSP_KINDS, elo_ratings, pfsp_weights
 from .training import train
 
-__all__ = ["CATCH_REWARD", "LeagueResult", "league", "tag_outcome"]
+__all__ = ["CATCH_REWARD", "LeagueResult", "league", "play_match", "tag_outcome"]
 
 #: the measured recipe (presets.toml) each learner trains with unless ``overrides`` says otherwise
 LEARNER_RECIPES = {"mappo": "ppo_fast", "ippo": "ppo_fast", "maddpg": "ddpg_fast", "iddpg": "ddpg_fast",
@@ -80,11 +80,6 @@ class LeagueResult:
     #: :func:`marl_trl.payoff.forgetting_checks` of the last generation (not stored in ``league.json``)
     checks: dict = field(default_factory=dict, repr=False)
 
-    def value(self, row: str, col: str, group: str | None = None) -> float:
-        """Mean episode return of ``group`` (default: the first) when ``row`` plays ``col``."""
-        rec = next(r for r in self.payoff if r["row"] == row and r["col"] == col)
-        return rec["returns"][group or self.args["groups"][0]]
-
     def mains(self, group: str) -> list[str]:
         """The main agent's checkpoints of ``group``, generation order."""
         return sorted((n for n, e in self.entries.items() if e["group"] == group and e["role"] == "main"),
@@ -99,11 +94,16 @@ def _entry_policy(entry: dict, env, root: Path, cache: dict):
     return cache[key]
 
 
+def play_match(policies, env, seed: int) -> dict[str, torch.Tensor]:
+    """One greedy episode per row of ``env`` (seeded ``seed``, torch's RNG too: random players) with every group
+    played by its module of ``policies``; ``{group: returns [rows]}``."""
+    torch.manual_seed(seed)
+    return episode_returns(env, TensorDictSequential(*policies), env.batch_size[0], seed=seed, one_per_row=True)
+
+
 def _play(state: LeagueResult, env, row: str, col: str, outcome: Callable, seed: int, cache: dict) -> dict:
     root, groups = Path(state.log_dir), state.args["groups"]
-    policy = TensorDictSequential(*(_entry_policy(state.entries[n], env, root, cache) for n in (row, col)))
-    torch.manual_seed(seed)  # the random entries' actions
-    returns = episode_returns(env, policy, env.batch_size[0], seed=seed, one_per_row=True)
+    returns = play_match([_entry_policy(state.entries[n], env, root, cache) for n in (row, col)], env, seed)
     return {"row": row, "col": col, "episodes": int(env.batch_size[0]), "wins": float(outcome(returns).sum()),
             "returns": {g: float(returns[g].mean()) for g in groups}}
 
