@@ -27,17 +27,21 @@ BASE = dict(num_envs=64, frames_per_batch=1600, gamma=0.97, lr=1e-3, batch_size=
             total_frames=200_000)
 
 
-def main(label: str, algorithm: str, config: str = "{}", seed: str = "0") -> dict:
+def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, base: dict = BASE,
+         out_path: Path = OUT, env_kwargs: dict | None = None, preset: str | None = None) -> dict:
+    """Train ``algorithm`` on navigation (``env_kwargs``, default ``observe_agents=True``) from ``preset`` (default
+    none) and ``base`` updated by the JSON ``config``, on seed ``seed``; append the result line to ``out_path``."""
     torch.set_num_threads(1)
     overrides = json.loads(config)
     t = time.time()
-    r = marl_trl.train(algorithm, env="navigation", env_kwargs={"observe_agents": True}, seed=int(seed),
-                       progress=False, logger=None, preset=None, **{**BASE, **overrides})
+    r = marl_trl.train(algorithm, env="navigation", env_kwargs=env_kwargs or {"observe_agents": True},
+                       seed=int(seed), progress=False, logger=None, preset=preset, **{**base, **overrides})
     out = {"label": label, "algo": algorithm, "kw": overrides, "seed": int(seed), "score": r.normalized_score,
            "return": r.eval_return, "wall_s": time.time() - t,
+           "last_logs": {k: round(v, 4) for k, v in r.history[-1].items() if isinstance(v, float)},
            "curve": [round(h["eval/normalized_score"], 3) for h in r.history if "eval/normalized_score" in h]}
     print(json.dumps(out))
-    with OUT.open("a") as f:
+    with out_path.open("a") as f:
         f.write(json.dumps(out) + "\n")
     return out
 

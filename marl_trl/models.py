@@ -225,28 +225,30 @@ class CounterfactualCritic(nn.Module):
     """COMA's centralised critic: for every agent ``a``, the values of all of ``a``'s actions given the state and the
     *other* agents' actions, ``Q(s, u_−a, ·)``.
 
-    Agent ``a``'s input is the state ``[*B, S]`` (or per-agent inputs ``[*B, n, d]``, flattened), the one-hot joint
-    action with ``a``'s own row zeroed ``[*B, n·A]`` and ``a``'s one-hot id; one MLP, shared by the agents, maps it
-    to ``[*B, n, A]``. Changing ``a``'s own action leaves its row of the output unchanged, so one pass gives every
-    counterfactual ``Q(s, (u_−a, u'))`` COMA's baseline sums over.
+    Agent ``a``'s input is the state ``[*B, S]`` (or per-agent inputs ``[*B, n, d]``, flattened), with ``obs_dim``
+    > 0 also ``a``'s own observation (COMA's critic input), the one-hot joint action with ``a``'s own row zeroed
+    ``[*B, n·A]`` and ``a``'s one-hot id; one MLP, shared by the agents, maps it to ``[*B, n, A]``. Changing ``a``'s
+    own action leaves its row of the output unchanged, so one pass gives every counterfactual ``Q(s, (u_−a, u'))``
+    COMA's baseline sums over.
 
-    >>> net = CounterfactualCritic(state_dim=4, n_agents=3, n_actions=5, hidden_sizes=(8,))
-    >>> u = torch.tensor([[0, 1, 2]])
-    >>> q = net(torch.zeros(1, 4), u)
-    >>> q.shape, torch.equal(q[:, 0], net(torch.zeros(1, 4), torch.tensor([[4, 1, 2]]))[:, 0])
+    >>> net = CounterfactualCritic(state_dim=4, n_agents=3, n_actions=5, hidden_sizes=(8,), obs_dim=2)
+    >>> u, obs = torch.tensor([[0, 1, 2]]), torch.zeros(1, 3, 2)
+    >>> q = net(torch.zeros(1, 4), u, obs)
+    >>> q.shape, torch.equal(q[:, 0], net(torch.zeros(1, 4), torch.tensor([[4, 1, 2]]), obs)[:, 0])
     (torch.Size([1, 3, 5]), True)
     """
 
     def __init__(self, state_dim: int, n_agents: int, n_actions: int, *, hidden_sizes: tuple[int, ...] = (64, 64),
-                 activation_class: type[nn.Module] = nn.ReLU, device=None) -> None:
+                 activation_class: type[nn.Module] = nn.ReLU, obs_dim: int = 0, device=None) -> None:
         super().__init__()
         self.n_agents, self.n_actions = int(n_agents), int(n_actions)
-        self.mlp = MLP(in_features=state_dim + self.n_agents * (self.n_actions + 1), out_features=self.n_actions,
-                       depth=len(hidden_sizes), num_cells=list(hidden_sizes), activation_class=activation_class,
-                       device=device)
+        self.mlp = MLP(in_features=state_dim + obs_dim + self.n_agents * (self.n_actions + 1),
+                       out_features=self.n_actions, depth=len(hidden_sizes), num_cells=list(hidden_sizes),
+                       activation_class=activation_class, device=device)
         self.register_buffer("others", 1.0 - torch.eye(self.n_agents, device=device), persistent=False)
 
-    def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def forward(self, state: torch.Tensor, action: torch.Tensor, observation: torch.Tensor | None = None
+                ) -> torch.Tensor:
         n = self.n_agents
         if state.shape[-2:-1] == (n,) and state.ndim == action.ndim + 1:  # per-agent inputs [*B, n, d]
             state = state.flatten(-2)
@@ -254,7 +256,8 @@ class CounterfactualCritic(nn.Module):
         joint = F.one_hot(action.long(), self.n_actions).to(state.dtype)  # [*B, n, A]
         masked = (self.others[..., None] * joint.unsqueeze(-3)).flatten(-2)  # [*B, n(agent a), n*A], a's row 0
         ids = torch.eye(n, dtype=state.dtype, device=state.device).expand(*batch, n, n)
-        x = torch.cat([state.unsqueeze(-2).expand(*batch, n, state.shape[-1]), masked, ids], -1)
+        own = () if observation is None else (observation,)
+        x = torch.cat([state.unsqueeze(-2).expand(*batch, n, state.shape[-1]), *own, masked, ids], -1)
         return self.mlp(x)  # [*B, n, A]
 
 

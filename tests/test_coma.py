@@ -89,6 +89,36 @@ def test_td_lambda_targets_follow_the_recursion_with_an_episode_end_inside_the_s
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
 
 
+def test_the_clipped_objective_and_advantage_standardisation_follow_their_formulas():
+    """``clip_epsilon``: ``−mean(min(ρ Â, clip(ρ, 1 ± ε) Â))`` with ``ρ = π(u) / π_old(u)`` from the stored
+    log-probabilities; ``normalize_advantage``: ``Â = (A − mean A) / std A`` over the batch; the plain COMA loss is
+    ``−mean(A log π(u))``. Checked on a [2, 3] batch whose old log-probabilities are off by known amounts."""
+    torch.manual_seed(0)
+    env = envs.make_env("navigation", num_envs=2, seed=0)
+    td = _batch(env, (2, 3), seed=2)
+    losses = {}
+    for clip, norm in ((None, False), (0.2, True)):
+        torch.manual_seed(0)  # the same networks
+        loss = build("coma", env, hidden_sizes=(16,), frames_per_batch=6, clip_epsilon=clip,
+                     normalize_advantage=norm).loss
+        with torch.no_grad():
+            logits = loss.actor_network(td.clone())["agents", "logits"]
+        log_prob = torch.log_softmax(logits, -1).gather(-1, td["agents", "action"][..., None]).squeeze(-1)
+        shift = torch.linspace(-0.5, 0.5, log_prob.numel()).reshape(log_prob.shape)  # ρ = exp(-shift): some clip
+        td["agents", "action_log_prob"] = log_prob + shift
+        out = loss(td)
+        adv = td["agents", "advantage"]
+        if clip is None:
+            want = -(adv * log_prob).mean()
+        else:
+            a_hat = (adv - adv.mean()) / (adv.std() + 1e-8)
+            rho = torch.exp(-shift)
+            want = -torch.minimum(rho * a_hat, rho.clamp(0.8, 1.2) * a_hat).mean()
+        torch.testing.assert_close(out["loss_actor"], want, rtol=1e-5, atol=1e-6)
+        losses[clip] = out["loss_actor"]
+    assert not torch.isclose(losses[None], losses[0.2])
+
+
 def test_the_critic_ignores_an_agents_own_action_in_its_own_row():
     torch.manual_seed(0)
     env = envs.make_env("navigation", num_envs=2, seed=0)
@@ -108,6 +138,8 @@ def test_the_critic_ignores_an_agents_own_action_in_its_own_row():
     ("target_update", 1.5, "target_update must be a float in"),
     ("entropy_coeff", -1.0, "entropy_coeff must be a finite number >= 0"),
     ("agent_net", "lstm", "agent_net must be one of"),
+    ("clip_epsilon", 0.0, r"clip_epsilon must be a number in \(0, 1\) or None"),
+    ("clip_epsilon", 1.0, r"clip_epsilon must be a number in \(0, 1\) or None"),
 ])
 def test_bad_fields_are_refused_with_the_field_name(field, value, message):
     with pytest.raises(ValueError, match=message):

@@ -52,7 +52,7 @@ from ..config import LOSS_FUNCTIONS, ConfigBase, RecurrentFields
 from ..environments import group_map
 from ..models import CounterfactualCritic
 from ..recurrent import SequenceChunks
-from ..transforms import TeamReward
+from ..transforms import StandardiseRewards, TeamReward
 from .mappo import make_ppo_actor
 from .parts import AlgorithmParts, AlgorithmSpec, Chain
 from .value import make_target_updater
@@ -68,6 +68,15 @@ class COMAConfig(RecurrentFields, ConfigBase):
     gamma: float = 0.99  # discount
     td_lambda: float = 0.8  # λ of the critic's TD(λ) targets (pymarl's COMA: 0.8)
     entropy_coeff: float = 0.01  # weight c of the actors' entropy bonus
+    # None: COMA's policy gradient -A log pi; else PPO's clipped ratio objective with COMA's advantage, clipped at
+    # 1 +- clip_epsilon against the collecting policy's log-probabilities (for several epochs over one batch)
+    clip_epsilon: float | None = None
+    normalize_advantage: bool = False  # standardise the advantages of each minibatch (mean 0, std 1) for the actor
+    # the critic's input beside the others' actions: "state" = the state only (the joint observations where the env
+    # has none); "agent_specific" = the state and the agent's own observation (COMA's critic; on navigation
+    # observe_agents it scored 0.316 against the state-only 0.377, seed 0: benchmarks/results/coma_navigation.jsonl)
+    critic_input: str = "state"
+    standardise_rewards: bool = False  # the team reward standardised with running mean/std before the critic sees it
     critic_coeff: float = 1.0  # weight of the critic's loss in the summed loss
     # float in (0, 1): Polyak SoftUpdate of the target critic after every update; int >= 1: HardUpdate, copied
     # every `target_update` updates
@@ -92,6 +101,9 @@ class COMAConfig(RecurrentFields, ConfigBase):
         self.check_ints("frames_per_batch", "minibatch_size", "num_epochs")
         self.check_probabilities("gamma", "td_lambda")
         self.check_number("entropy_coeff", 0.0)
+        self.check_number("clip_epsilon", 0.0, 1.0, low_open=True, high_open=True, none_ok=True)
+        self.check_bools("normalize_advantage", "standardise_rewards")
+        self.check_choice("critic_input", ("agent_specific", "state"))
         self.check_number("critic_coeff", 0.0, low_open=True)
         self.check_number("policy_head_gain", 0.0, low_open=True)
         tu = self.target_update
@@ -113,6 +125,9 @@ class COMALoss(LossModule):
         gamma, lmbda: discount and λ of the critic's TD(λ) targets.
         entropy_coeff: weight of the entropy bonus; critic_coeff: weight of the critic loss.
         loss_function: the critic's distance (``"l2"``, ``"l1"``, ``"smooth_l1"``).
+        clip_epsilon: ``None`` for COMA's ``−A log π``; else PPO's clipped objective
+            ``−min(ρ A, clip(ρ, 1 ± ε) A)``, ``ρ = π(u) / π_old(u)`` from ``tensor_keys.sample_log_prob``.
+        normalize_advantage: standardise the advantage over the batch before the actor's loss.
 
     Returns ``loss_actor``, ``loss_critic``, ``loss_entropy`` and, for logging, ``entropy`` and ``advantage`` (the
     mean absolute advantage); writes the per-agent advantage ``[*B, T, n]`` to ``tensor_keys.advantage``.
@@ -127,6 +142,7 @@ class COMALoss(LossModule):
             q_values: the critic's output ``Q(s, u_−a, ·)`` ``[*B, n, A]``.
             reward / done / terminated: the team's, ``[*B, 1]`` under ``"next"``.
             advantage: where the counterfactual advantage ``[*B, n]`` is written.
+            sample_log_prob: the collecting policy's ``log π_old(u_a)`` ``[*B, n]`` (read with ``clip_epsilon``).
         """
 
         action: NestedKey = ("agents", "action")
@@ -135,6 +151,7 @@ class COMALoss(LossModule):
         done: NestedKey = "done"
         terminated: NestedKey = "terminated"
         advantage: NestedKey = ("agents", "advantage")
+        sample_log_prob: NestedKey = ("agents", "action_log_prob")
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -147,13 +164,15 @@ class COMALoss(LossModule):
     target_critic_network_params: TensorDictParams
 
     def __init__(self, actor_network, critic_network: TensorDictModule, *, gamma: float = 0.99, lmbda: float = 0.8,
-                 entropy_coeff: float = 0.01, critic_coeff: float = 1.0, loss_function: str = "l2") -> None:
+                 entropy_coeff: float = 0.01, critic_coeff: float = 1.0, loss_function: str = "l2",
+                 clip_epsilon: float | None = None, normalize_advantage: bool = False) -> None:
         super().__init__()
         self.convert_to_functional(actor_network, "actor_network")
         self.convert_to_functional(critic_network, "critic_network", create_target_params=True)
         self.gamma, self.lmbda = float(gamma), float(lmbda)
         self.entropy_coeff, self.critic_coeff, self.loss_function = float(entropy_coeff), float(critic_coeff), \
             loss_function
+        self.clip_epsilon, self.normalize_advantage = clip_epsilon, bool(normalize_advantage)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # the TD(λ) targets are computed here, from the keys above
@@ -216,7 +235,14 @@ class COMALoss(LossModule):
             advantage = q_taken - (dist.probs * q).sum(-1)  # the counterfactual baseline: own action marginalised
         tensordict.set(k.advantage, advantage)
         entropy = dist.entropy()
-        loss_actor = -(advantage * dist.log_prob(action)).mean()
+        log_prob = dist.log_prob(action)
+        weight = (advantage - advantage.mean()) / (advantage.std() + 1e-8) if self.normalize_advantage else advantage
+        if self.clip_epsilon is None:
+            loss_actor = -(weight * log_prob).mean()
+        else:
+            ratio = (log_prob - tensordict.get(k.sample_log_prob).detach()).exp()
+            eps = self.clip_epsilon
+            loss_actor = -torch.minimum(ratio * weight, ratio.clamp(1.0 - eps, 1.0 + eps) * weight).mean()
         return TensorDict({"loss_actor": loss_actor, "loss_critic": self.critic_coeff * loss_critic,
                            "loss_entropy": -self.entropy_coeff * entropy.mean(), "entropy": entropy.mean().detach(),
                            "advantage": advantage.abs().mean()}, batch_size=[])
@@ -240,15 +266,24 @@ def build_coma(env: EnvBase, cfg: COMAConfig) -> AlgorithmParts:
     else:  # no global state: the group's joint observation
         state_key = (g, "observation")
         state_dim = n_agents * env.full_observation_spec_unbatched[g, "observation"].shape[-1]
+    own = cfg.critic_input == "agent_specific" and state_key == "state"  # the joint observation has it already
+    obs_dim = env.full_observation_spec_unbatched[g, "observation"].shape[-1] if own else 0
     net = CounterfactualCritic(state_dim, n_agents, n_actions, hidden_sizes=cfg.hidden_sizes,
-                               activation_class=cfg.activation_class, device=env.device)
-    critic = TensorDictModule(net, in_keys=[state_key, (g, "action")], out_keys=[(g, "counterfactual_q")])
+                               activation_class=cfg.activation_class, obs_dim=obs_dim, device=env.device)
+    critic = TensorDictModule(net, in_keys=[state_key, (g, "action"), *([(g, "observation")] if own else [])],
+                              out_keys=[(g, "counterfactual_q")])
     loss = COMALoss(actor, critic, gamma=cfg.gamma, lmbda=cfg.td_lambda, entropy_coeff=cfg.entropy_coeff,
-                    critic_coeff=cfg.critic_coeff, loss_function=cfg.loss_function)
-    loss.set_keys(action=(g, "action"), q_values=(g, "counterfactual_q"), advantage=(g, "advantage"))
+                    critic_coeff=cfg.critic_coeff, loss_function=cfg.loss_function, clip_epsilon=cfg.clip_epsilon,
+                    normalize_advantage=cfg.normalize_advantage)
+    loss.set_keys(action=(g, "action"), q_values=(g, "counterfactual_q"), advantage=(g, "advantage"),
+                  sample_log_prob=(g, "action_log_prob"))
     # on-policy sequences: each env row's whole collected stretch (frames_per_batch / rows steps; seq_len cuts it)
     seq_len = cfg.seq_len or max(1, cfg.frames_per_batch // max(1, env.batch_size.numel()))
-    process_batch = Chain(TeamReward(g, reduction="mean", out_key="reward"), SequenceChunks(seq_len))
+    steps = [TeamReward(g, reduction="mean", out_key="reward")]
+    if cfg.standardise_rewards:  # a submodule of the loss: checkpoints (its state_dict) keep the running statistics
+        loss.reward_standardiser = StandardiseRewards("reward")
+        steps.append(loss.reward_standardiser)
+    process_batch = Chain(*steps, SequenceChunks(seq_len))
     return AlgorithmParts(loss=loss, policy=actor, exploration_policy=actor, process_batch=process_batch,
                           on_policy=True, loss_keys=("loss_actor", "loss_critic", "loss_entropy"), seq_len=seq_len,
                           target_updater=make_target_updater(loss, cfg))
