@@ -119,6 +119,20 @@ def test_the_clipped_objective_and_advantage_standardisation_follow_their_formul
     assert not torch.isclose(losses[None], losses[0.2])
 
 
+def test_standardised_rewards_feed_the_critic_and_live_in_the_losss_state_dict():
+    """``standardise_rewards``: the team reward of a processed batch has mean 0 and std 1 (its first batch), and the
+    running statistics are in the loss's ``state_dict`` (so checkpoints keep them)."""
+    env = envs.make_env("navigation", num_envs=4, seed=0)
+    parts = build("coma", env, hidden_sizes=(8,), frames_per_batch=100, standardise_rewards=True)
+    with torch.no_grad():
+        batch = parts.process_batch(env.rollout(25, parts.exploration_policy))
+    r = batch["next", "reward"]
+    assert abs(r.mean().item()) < 1e-4 and abs(r.std(unbiased=False).item() - 1.0) < 1e-3
+    state = parts.loss.state_dict()
+    assert state["reward_standardiser.mean"].item() < -0.5  # navigation's rewards are negative distances
+    assert state["reward_standardiser.count"].item() == 100
+
+
 def test_the_critic_ignores_an_agents_own_action_in_its_own_row():
     torch.manual_seed(0)
     env = envs.make_env("navigation", num_envs=2, seed=0)
@@ -132,6 +146,21 @@ def test_the_critic_ignores_an_agents_own_action_in_its_own_row():
     assert not torch.allclose(q_u[:, 0], q_v[:, 0])  # the others' rows see agent 1's action
 
 
+def test_the_agent_specific_critic_reads_each_agents_own_observation_in_its_own_row():
+    """``critic_input="agent_specific"``: changing agent 0's observation changes agent 0's row of Q(s, u_−a, ·) and
+    no other (the state and actions held fixed); the state-only critic ignores observations."""
+    torch.manual_seed(0)
+    env = envs.make_env("navigation", num_envs=2, seed=0)
+    td = _batch(env, (5,))
+    other = td.clone()
+    other["agents", "observation"][:, 0] += 1.0
+    for critic_input, rows_that_change in (("agent_specific", [0]), ("state", [])):
+        loss = build("coma", env, hidden_sizes=(16,), frames_per_batch=8, critic_input=critic_input).loss
+        q, q2 = loss.q_values(td, td["agents", "action"]), loss.q_values(other, td["agents", "action"])
+        changed = [a for a in range(3) if not torch.allclose(q[:, a], q2[:, a])]
+        assert changed == rows_that_change, critic_input
+
+
 @pytest.mark.parametrize("field, value, message", [
     ("td_lambda", 1.5, r"td_lambda must be a number in \[0, 1\]"),
     ("target_update", 0, "target_update must be a float in"),
@@ -140,6 +169,8 @@ def test_the_critic_ignores_an_agents_own_action_in_its_own_row():
     ("agent_net", "lstm", "agent_net must be one of"),
     ("clip_epsilon", 0.0, r"clip_epsilon must be a number in \(0, 1\) or None"),
     ("clip_epsilon", 1.0, r"clip_epsilon must be a number in \(0, 1\) or None"),
+    ("critic_input", "joint", "critic_input must be one of"),
+    ("standardise_rewards", 1, "standardise_rewards must be a bool"),
 ])
 def test_bad_fields_are_refused_with_the_field_name(field, value, message):
     with pytest.raises(ValueError, match=message):
