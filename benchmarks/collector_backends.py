@@ -21,7 +21,7 @@ import statistics
 import time
 
 import torch
-from results_io import RESULTS, machine
+from results_io import RESULTS, append_line, machine
 
 import marl_trl
 
@@ -121,9 +121,7 @@ def main() -> None:
                 for config in args.configs:
                     row = run(algorithm, config, seed, args.frames or FRAMES[algorithm], args.threads)
                     row["sweep"] = sweep
-                    print(json.dumps(row), flush=True)
-                    with OUT.open("a") as f:
-                        f.write(json.dumps(row) + "\n")
+                    append_line(OUT, row, echo=True)
     rows = [json.loads(line) for line in OUT.read_text().splitlines()] if OUT.exists() else []
     (RESULTS / "collector_backends.md").write_text(table(rows))
 

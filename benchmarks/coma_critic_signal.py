@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 from coma_navigation import BASE
+from results_io import append_line
 
 import envs
 import marl_trl
@@ -45,10 +46,7 @@ def main(config: str = "{}", seed: str = "0") -> dict:
            "own_action_spread": q.std(-1).mean().item(),
            "critic_rmse": (loss.gather(q, action) - targets).pow(2).mean().sqrt().item(),
            "target_std": targets.std().item(), "mean_abs_advantage": adv.abs().mean().item()}
-    print(json.dumps(out))
-    with OUT.open("a") as f:
-        f.write(json.dumps(out) + "\n")
-    return out
+    return append_line(OUT, out, echo=True)
 
 
 if __name__ == "__main__":

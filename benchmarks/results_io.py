@@ -37,6 +37,17 @@ def save(name: str, data: dict, md: str | None = None, out: Path = RESULTS) -> P
     return path
 
 
+def append_line(path: Path, row: dict, echo: bool = False) -> dict:
+    """Append ``row`` as one JSON line to ``path`` (a sweep interrupted keeps what finished); print it too with
+    ``echo``. Returns ``row``."""
+    line = json.dumps(row)
+    if echo:
+        print(line, flush=True)
+    with Path(path).open("a") as f:
+        f.write(line + "\n")
+    return row
+
+
 def load_rows(names: list[str], out: Path = RESULTS) -> list[dict]:
     """The ``"rows"`` of ``out/<name>.json`` for every name, in order (to merge runs split over processes)."""
     return [row for name in names for row in json.loads((Path(out) / f"{name}.json").read_text())["rows"]]

@@ -20,7 +20,7 @@ import statistics
 import time
 
 import torch
-from results_io import RESULTS, machine
+from results_io import RESULTS, append_line, machine
 
 import marl_trl
 from marl_trl.presets import RECIPES
@@ -62,9 +62,7 @@ def run(algorithm: str, seed: int, threshold: float, cap_s: float, eval_every: i
            "frames_to_score": hit[0] if hit else None, "seconds_to_score": hit[1] if hit else None,
            "best": best[2] if best else None, "best_at_frames": best[0] if best else None,
            "frames_seen": curve[-1][0] if curve else 0, "curve": curve, "machine": machine()}
-    with OUT.open("a") as f:
-        f.write(json.dumps(row) + "\n")
-    return row
+    return append_line(OUT, row)
 
 
 def table(threshold: float) -> str:

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import torch
+from results_io import append_line  # benchmarks/ is on sys.path
 
 import marl_trl
 
@@ -40,10 +41,7 @@ def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, bas
            "return": r.eval_return, "wall_s": time.time() - t,
            "last_logs": {k: round(v, 4) for k, v in r.history[-1].items() if isinstance(v, float)},
            "curve": [round(h["eval/normalized_score"], 3) for h in r.history if "eval/normalized_score" in h]}
-    print(json.dumps(out))
-    with out_path.open("a") as f:
-        f.write(json.dumps(out) + "\n")
-    return out
+    return append_line(out_path, out, echo=True)
 
 
 if __name__ == "__main__":
