@@ -59,6 +59,8 @@ from .value import make_target_updater
 
 __all__ = ["SPECS", "COMAConfig", "COMALoss", "build_coma"]
 
+_CRITIC_INPUTS = ("state", "agent_specific")  # MAPPO's critic inputs, less "observations" (no joint-obs option)
+
 
 @dataclass(frozen=True)
 class COMAConfig(RecurrentFields, ConfigBase):
@@ -103,7 +105,7 @@ class COMAConfig(RecurrentFields, ConfigBase):
         self.check_number("entropy_coeff", 0.0)
         self.check_number("clip_epsilon", 0.0, 1.0, low_open=True, high_open=True, none_ok=True)
         self.check_bools("normalize_advantage", "standardise_rewards")
-        self.check_choice("critic_input", ("agent_specific", "state"))
+        self.check_choice("critic_input", _CRITIC_INPUTS)
         self.check_number("critic_coeff", 0.0, low_open=True)
         self.check_number("policy_head_gain", 0.0, low_open=True)
         tu = self.target_update
@@ -261,15 +263,15 @@ def build_coma(env: EnvBase, cfg: COMAConfig) -> AlgorithmParts:
     spec = env.full_action_spec_unbatched[g, "action"]
     n_agents, n_actions = spec.shape[0], spec.space.n
     actor = make_ppo_actor(env, g, cfg)
+    obs_dim = env.full_observation_spec_unbatched[g, "observation"].shape[-1]
     if "state" in env.full_observation_spec.keys():
         state_key, state_dim = "state", env.full_observation_spec_unbatched["state"].shape[-1]
     else:  # no global state: the group's joint observation
-        state_key = (g, "observation")
-        state_dim = n_agents * env.full_observation_spec_unbatched[g, "observation"].shape[-1]
+        state_key, state_dim = (g, "observation"), n_agents * obs_dim
     own = cfg.critic_input == "agent_specific" and state_key == "state"  # the joint observation has it already
-    obs_dim = env.full_observation_spec_unbatched[g, "observation"].shape[-1] if own else 0
     net = CounterfactualCritic(state_dim, n_agents, n_actions, hidden_sizes=cfg.hidden_sizes,
-                               activation_class=cfg.activation_class, obs_dim=obs_dim, device=env.device)
+                               activation_class=cfg.activation_class, obs_dim=obs_dim if own else 0,
+                               device=env.device)
     critic = TensorDictModule(net, in_keys=[state_key, (g, "action"), *([(g, "observation")] if own else [])],
                               out_keys=[(g, "counterfactual_q")])
     loss = COMALoss(actor, critic, gamma=cfg.gamma, lmbda=cfg.td_lambda, entropy_coeff=cfg.entropy_coeff,
