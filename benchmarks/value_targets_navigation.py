@@ -9,6 +9,7 @@ the periodic evaluations' scores).
 
     python benchmarks/value_targets_navigation.py qmix-gru-lambda-dq qmix '{"agent_net": "gru", "td_lambda": 0.6,
         "double_q": true}' 0
+    python benchmarks/value_targets_navigation.py qmix-spread qmix '{}' 0 simple_spread '{}'
 """
 
 from __future__ import annotations
@@ -29,20 +30,25 @@ BASE = dict(num_envs=64, frames_per_batch=1600, gamma=0.97, lr=1e-3, batch_size=
 
 
 def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, base: dict = BASE,
-         out_path: Path = OUT, env_kwargs: dict | None = None, preset: str | None = None) -> dict:
-    """Train ``algorithm`` on navigation (``env_kwargs``, default ``observe_agents=True``) from ``preset`` (default
+         out_path: Path = OUT, env: str = "navigation", env_kwargs: dict | None = None,
+         preset: str | None = None) -> dict:
+    """Train ``algorithm`` on ``env`` (``env_kwargs``, default ``observe_agents=True``) from ``preset`` (default
     none) and ``base`` updated by the JSON ``config``, on seed ``seed``; append the result line to ``out_path``."""
     torch.set_num_threads(1)
     overrides = json.loads(config)
     t = time.time()
-    r = marl_trl.train(algorithm, env="navigation", env_kwargs=env_kwargs or {"observe_agents": True},
-                       seed=int(seed), progress=False, logger=None, preset=preset, **{**base, **overrides})
-    out = {"label": label, "algo": algorithm, "kw": overrides, "seed": int(seed), "score": r.normalized_score,
-           "return": r.eval_return, "wall_s": time.time() - t,
+    env_kwargs = {"observe_agents": True} if env_kwargs is None else env_kwargs
+    r = marl_trl.train(algorithm, env=env, env_kwargs=env_kwargs, seed=int(seed), progress=False, logger=None,
+                       preset=preset, **{**base, **overrides})
+    out = {"label": label, "algo": algorithm, "env": env, "env_kwargs": env_kwargs, "kw": overrides, "seed": int(seed),
+           "score": r.normalized_score, "return": r.eval_return, "wall_s": time.time() - t,
            "last_logs": {k: round(v, 4) for k, v in r.history[-1].items() if isinstance(v, float)},
            "curve": [round(h["eval/normalized_score"], 3) for h in r.history if "eval/normalized_score" in h]}
     return append_line(out_path, out, echo=True)
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:])
+    # optional 5th and 6th arguments: the env name and its arguments as JSON (default navigation, observe_agents)
+    label, algo, config, seed, *rest = sys.argv[1:] + ["{}", "0"][len(sys.argv) - 3:]
+    main(label, algo, config, seed, **({"env": rest[0]} if rest else {}),
+         **({"env_kwargs": json.loads(rest[1])} if len(rest) > 1 else {}))
