@@ -27,7 +27,7 @@ import marl_trl
 
 OUT = RESULTS / "collector_backends.jsonl"
 FRAMES = {"mappo": 240_000, "qmix": 80_000}
-#: frames per batch of the presets this benchmark runs (ppo_fast, value_large_batch)
+#: frames per batch of the rows written before each row recorded its own (ppo_fast, value_large_batch)
 FPB = {"mappo": 2400, "qmix": 1600}
 
 
@@ -48,6 +48,7 @@ def run(algorithm: str, config: str, seed: int, frames: int, threads: int) -> di
     busy = sum(n / r["perf/fps"] for n, r in zip(frames, h)) - wait
     return {"algorithm": algorithm, "config": config, "backend": backend, "workers": kwargs.get("num_workers", 1),
             "seed": seed, "frames": h[-1]["frames"], "preset": result.preset, "threads": threads,
+            "frames_per_batch": result.config.frames_per_batch,
             "loop_s": round(loop, 2), "fps": round(h[-1]["frames"] / loop, 1),
             "total_s": round(total, 2), "wait_s": round(wait, 2), "learn_s": round(busy, 2),
             "sync_ms": round(1000 * statistics.mean(r["perf/sync_s"] for r in h), 3),
@@ -95,7 +96,7 @@ def model(rows: list[dict]) -> list[str]:
         frames, wait, learn = base["frames"], base["wait_s"], base["learn_s"]
         syncs = [r["sync_ms"] for r in mine if r["backend"] != "single" and r["sweep"] == base["sweep"]]
         sync = statistics.mean(syncs) / 1000 if syncs else 0.0
-        iters = frames / FPB.get(algorithm, frames)
+        iters = frames / base.get("frames_per_batch", FPB.get(algorithm, frames))
         c, lrn = frames / wait, frames / learn
         sync_fps = [frames / (wait / n + learn + iters * sync) for n in (1, 2, 4, 8)]
         async_fps = [min(n * c, frames / (learn + iters * sync)) for n in (1, 2, 4, 8)]

@@ -75,11 +75,11 @@ def table(threshold: float) -> str:
              f"threads per run: {sorted({r['threads'] for r in rows})}.", "",
              "| algorithm | recipe | seeds | reached | frames to score (median) | seconds to score (median) | "
              "best score in the cap (median) | frames seen in the cap (median) |", "|---|---|---|---|---|---|---|---|"]
-    for algorithm in dict.fromkeys(r["algorithm"] for r in rows):
-        rs = [r for r in rows if r["algorithm"] == algorithm]
+    for algorithm, recipe in dict.fromkeys((r["algorithm"], r["recipe"]) for r in rows):
+        rs = [r for r in rows if (r["algorithm"], r["recipe"]) == (algorithm, recipe)]
         hits = [r for r in rs if r["reached"]]
         med = (lambda key, xs: f"{statistics.median(r[key] for r in xs):,.0f}" if xs else "—")  # noqa: E731
-        lines.append(f"| {algorithm} | {rs[0]['recipe'] or 'preset'} | {len(rs)} | {len(hits)}/{len(rs)} | "
+        lines.append(f"| {algorithm} | {recipe or 'preset'} | {len(rs)} | {len(hits)}/{len(rs)} | "
                      f"{med('frames_to_score', hits)} | {med('seconds_to_score', hits)} | "
                      f"{statistics.median(r['best'] for r in rs):.3f} | {med('frames_seen', rs)} |")
     return "\n".join(lines) + "\n"

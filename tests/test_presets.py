@@ -75,7 +75,7 @@ def test_bad_presets_are_refused_with_the_valid_choices():
         resolve_run("mappo", "simple_spread", {}, total_frames=None, seed=0, num_envs=None,
                     preset="mappo-navigation")
     with pytest.raises(ValueError, match="preset 'vdn-navigation-observe_agents' set .*preset=None for the generic"):
-        default_config("vdn", env="navigation", env_kwargs={"observe_agents": True}, buffer_size=256)  # batch 512
+        default_config("vdn", env="navigation", env_kwargs={"observe_agents": True}, buffer_size=256)  # batch 2048
     with pytest.raises(ValueError, match="per-group plan"):
         marl_trl.train({"adversaries": "mappo", "agents": "random"}, env="simple_tag", preset="mappo-navigation")
 
