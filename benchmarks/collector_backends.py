@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import statistics
 import time
 
@@ -31,14 +32,21 @@ FRAMES = {"mappo": 240_000, "qmix": 80_000}
 FPB = {"mappo": 2400, "qmix": 1600}
 
 
+def _cpu_seconds() -> tuple[float, float]:
+    """User + system CPU seconds of this process and of its reaped child processes."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
+
+
 def run(algorithm: str, config: str, seed: int, frames: int, threads: int) -> dict:
     torch.set_num_threads(threads)
     backend, _, workers = config.partition(":")
     kwargs = {} if backend == "single" else {"num_workers": int(workers or 2)}
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), _cpu_seconds()
     result = marl_trl.train(algorithm, env="navigation", env_kwargs={"observe_agents": True}, total_frames=frames,
                             seed=seed, collector=backend, progress=False, logger=None, **kwargs)
     total = time.perf_counter() - start
+    own_cpu, workers_cpu = (after - before for after, before in zip(_cpu_seconds(), cpu))
     h = result.history
     loop = h[-1]["wall_time"]
     lags = [r["perf/policy_lag"] for r in h if "perf/policy_lag" in r]
@@ -51,6 +59,9 @@ def run(algorithm: str, config: str, seed: int, frames: int, threads: int) -> di
             "frames_per_batch": result.config.frames_per_batch,
             "loop_s": round(loop, 2), "fps": round(h[-1]["frames"] / loop, 1),
             "total_s": round(total, 2), "wait_s": round(wait, 2), "learn_s": round(busy, 2),
+            # CPU seconds of this process and of its finished child processes (the multiprocessing workers; Ray's
+            # workers are the raylet's children, not ours, so they do not show here)
+            "own_cpu_s": round(own_cpu, 2), "children_cpu_s": round(workers_cpu, 2),
             "sync_ms": round(1000 * statistics.mean(r["perf/sync_s"] for r in h), 3),
             "policy_lag": round(statistics.mean(lags), 2) if lags else None,
             "policy_lag_max": max(r["perf/policy_lag_max"] for r in h if "perf/policy_lag_max" in r) if lags else None,
@@ -63,18 +74,25 @@ def table(rows: list[dict]) -> str:
            "navigation `observe_agents=True`, the shipped preset's recipe, held-out score (2,000 episodes). fps: "
            "frames per second of the training loop (collection + updates; start-up excluded); total s: the whole "
            "train() call (worker start-up, shut-down and the final evaluation included); ratio: fps over "
-           "`single`'s in the same sweep and seed. Machine: " + (rows[0]["machine"] if rows else "?") + ".", "",
-           "| algorithm | frames | backend | workers | seed | fps | ratio vs single | loop s | total s | sync ms "
-           "| lag (mean / max) | score |",
-           "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
-    single = {(r["algorithm"], r["seed"], r["frames"], r["sweep"]): r["fps"] for r in rows if r["config"] == "single"}
+           "`single`'s in the same sweep and seed (the latest `single` run before it, so interleaved repeats pair "
+           "up); fpb: frames per batch; CPU s: user + system seconds of the learner process / of its "
+           "multiprocessing workers (not Ray's). Machine: " + (rows[0]["machine"] if rows else "?") + ".", "",
+           "| algorithm | frames | fpb | backend | workers | seed | fps | ratio vs single | loop s | total s | sync ms "
+           "| lag (mean / max) | CPU s | score |",
+           "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|"]
+    single: dict[tuple, float] = {}
     for r in rows:
-        base = single.get((r["algorithm"], r["seed"], r["frames"], r["sweep"]))
+        key = (r["algorithm"], r["seed"], r["frames"], r["sweep"])
+        if r["config"] == "single":
+            single[key] = r["fps"]
+        base = single.get(key)
         ratio = f"{r['fps'] / base:.2f}" if base else "—"
         lag = f"{r['policy_lag']} / {r['policy_lag_max']:.0f}" if r["policy_lag"] is not None else "—"
-        out.append(f"| {r['algorithm']} | {r['frames']:,} | {r['backend']} | {r['workers']} | {r['seed']} | "
+        cpu = f"{r['own_cpu_s']:.0f} / {r['children_cpu_s']:.0f}" if "own_cpu_s" in r else "—"
+        fpb = r.get("frames_per_batch", FPB.get(r["algorithm"]))
+        out.append(f"| {r['algorithm']} | {r['frames']:,} | {fpb:,} | {r['backend']} | {r['workers']} | {r['seed']} | "
                    f"{r['fps']:,.0f} | {ratio} | {r['loop_s']:.1f} | {r['total_s']:.1f} | {r['sync_ms']:.2f} | "
-                   f"{lag} | {r['score']:.3f} |")
+                   f"{lag} | {cpu} | {r['score']:.3f} |")
     out += ["", *model(rows)]
     return "\n".join(out) + "\n"
 
