@@ -3,7 +3,7 @@ PettingZoo through ``wrap_pettingzoo``, ``LBForagingEnv`` batched by ``SerialEnv
 continuous, transformed, batched). Each cell either trains two iterations, checkpoints, resumes for a third and
 evaluates, or is refused by :func:`marl_trl.algorithms.check_compatible` *before* anything is built, with a
 ``ValueError`` that names the property that does not fit and the algorithms that would. No cell may fail inside
-TorchRL. ``benchmarks/compatibility_matrix.py`` prints the same matrix for the README.
+TorchRL. The README's matrix ("Any TorchRL multi-agent env") is this grid, written from its results.
 """
 
 from __future__ import annotations
