@@ -32,12 +32,14 @@ BASE = dict(num_envs=64, frames_per_batch=1600, gamma=0.97, lr=1e-3, batch_size=
 def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, base: dict = BASE,
          out_path: Path = OUT, env: str = "navigation", env_kwargs: dict | None = None,
          preset: str | None = None) -> dict:
-    """Train ``algorithm`` on ``env`` (``env_kwargs``, default ``observe_agents=True``) from ``preset`` (default
-    none) and ``base`` updated by the JSON ``config``, on seed ``seed``; append the result line to ``out_path``."""
+    """Train ``algorithm`` on ``env`` (``env_kwargs``; navigation's default ``observe_agents=True``) from ``preset``
+    (default none) and ``base`` updated by the JSON ``config``, on seed ``seed``; append the result line to
+    ``out_path``."""
     torch.set_num_threads(1)
     overrides = json.loads(config)
     t = time.time()
-    env_kwargs = {"observe_agents": True} if env_kwargs is None else env_kwargs
+    if env_kwargs is None:  # the issue-10 task on navigation; another env's own defaults
+        env_kwargs = {"observe_agents": True} if env == "navigation" else {}
     r = marl_trl.train(algorithm, env=env, env_kwargs=env_kwargs, seed=int(seed), progress=False, logger=None,
                        preset=preset, **{**base, **overrides})
     out = {"label": label, "algo": algorithm, "env": env, "env_kwargs": env_kwargs, "kw": overrides, "seed": int(seed),
@@ -48,7 +50,9 @@ def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, bas
 
 
 if __name__ == "__main__":
-    # optional 5th and 6th arguments: the env name and its arguments as JSON (default navigation, observe_agents)
-    label, algo, config, seed, *rest = sys.argv[1:] + ["{}", "0"][len(sys.argv) - 3:]
-    main(label, algo, config, seed, **({"env": rest[0]} if rest else {}),
-         **({"env_kwargs": json.loads(rest[1])} if len(rest) > 1 else {}))
+    # optional 5th and 6th arguments: the env name and its arguments as JSON
+    args = sys.argv[1:]
+    env_args = dict(zip(("env", "env_kwargs"), args[4:6]))
+    if "env_kwargs" in env_args:
+        env_args["env_kwargs"] = json.loads(env_args["env_kwargs"])
+    main(*args[:4], **env_args)
