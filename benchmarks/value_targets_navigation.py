@@ -15,6 +15,7 @@ the periodic evaluations' scores).
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -35,15 +36,16 @@ def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, bas
     """Train ``algorithm`` on ``env`` (``env_kwargs``; navigation's default ``observe_agents=True``) from ``preset``
     (default none) and ``base`` updated by the JSON ``config``, on seed ``seed``; append the result line to
     ``out_path``."""
-    torch.set_num_threads(1)
+    torch.set_num_threads(int(os.environ.get("TORCH_THREADS", "1")))  # 1 unless asked
     overrides = json.loads(config)
     t = time.time()
     if env_kwargs is None:  # the issue-10 task on navigation; another env's own defaults
         env_kwargs = {"observe_agents": True} if env == "navigation" else {}
     r = marl_trl.train(algorithm, env=env, env_kwargs=env_kwargs, seed=int(seed), progress=False, logger=None,
                        preset=preset, **{**base, **overrides})
-    out = {"label": label, "algo": algorithm, "env": env, "env_kwargs": env_kwargs, "kw": overrides, "seed": int(seed),
-           "score": r.normalized_score, "return": r.eval_return, "wall_s": time.time() - t,
+    out = {"label": label, "algo": algorithm, "preset": preset, "env": env, "env_kwargs": env_kwargs, "kw": overrides,
+           "seed": int(seed), "threads": torch.get_num_threads(), "score": r.normalized_score,
+           "return": r.eval_return, "wall_s": time.time() - t,
            "last_logs": {k: round(v, 4) for k, v in r.history[-1].items() if isinstance(v, float)},
            "curve": [round(h["eval/normalized_score"], 3) for h in r.history if "eval/normalized_score" in h]}
     return append_line(out_path, out, echo=True)

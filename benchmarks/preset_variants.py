@@ -1,0 +1,26 @@
+"""One run of a shipped preset with ``CONFIG`` (JSON) overriding some of its settings, under the held-out protocol;
+appends one JSON line (held-out normalized score on 2,000 episodes, wall time, periodic scores, torch threads) to
+``benchmarks/results/preset_variants.jsonl``. How a preset's recipe is changed before the change ships: the same
+seed, the preset with one thing different. ``TORCH_THREADS`` (default 1) sets torch's threads.
+
+    TORCH_THREADS=2 python benchmarks/preset_variants.py mappo-navigation-observe_agents mb2400 \\
+        '{"minibatch_size": 2400}' 0
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from value_targets_navigation import main
+
+from marl_trl.presets import get_preset
+
+OUT = Path(__file__).resolve().parent / "results" / "preset_variants.jsonl"
+
+if __name__ == "__main__":
+    if len(sys.argv) not in (4, 5):
+        sys.exit(__doc__)
+    name, label, config, *seed = sys.argv[1:]
+    p = get_preset(name)
+    main(label, p.algorithm, config, *seed, base={}, out_path=OUT, env=p.env, env_kwargs=p.env_kwargs, preset=p.name)
