@@ -46,7 +46,7 @@ def test_presets_reuse_the_recipes_the_benchmarks_read():
     mappo = get_preset("mappo-navigation-observe_agents")
     recipe = RECIPES["ppo_fast"]
     assert mappo.settings["minibatch_size"] == mappo.settings["frames_per_batch"] != recipe["minibatch_size"]
-    assert get_preset("mappo-navigation").settings.items() >= recipe.items()
+    assert get_preset("ippo-navigation-observe_agents").settings.items() >= recipe.items()
     assert RECIPES["value_navigation"]["hidden_sizes"] == (128, 128)  # TOML arrays are the configs' tuples
 
 
