@@ -43,10 +43,10 @@ def parse_variant(name: str) -> dict:
     return {"comm": kind, "comm_rounds": int(rounds or 1)}
 
 
-def run_one(variant: str, seed: int, frames: int) -> tuple[dict, marl_trl.TrainResult]:
+def run_one(variant: str, seed: int, frames: int, minibatch_size: int = 800) -> tuple[dict, marl_trl.TrainResult]:
     start = time.perf_counter()
     result = marl_trl.train("mappo", env="navigation", seed=seed, total_frames=frames, progress=False, logger=None,
-                            **parse_variant(variant))
+                            minibatch_size=minibatch_size, **parse_variant(variant))
     wall = time.perf_counter() - start
     h = result.heldout
     return {"variant": variant, "seed": seed, "frames": result.history[-1]["frames"], "wall_s": wall,
@@ -122,6 +122,8 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--frames", type=int, default=600_000)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--minibatch-size", type=int, default=800,
+                    help="frames per PPO step (800: the table's runs; the mappo-navigation preset now uses 2400)")
     ap.add_argument("--table", action="store_true")
     ap.add_argument("--picture", action="store_true")
     ap.add_argument("--note", default=None, help="how the sweep ran (load), kept in the JSON")
@@ -143,7 +145,7 @@ def main() -> None:
     for variant in args.variants if not args.table else []:
         parse_variant(variant)
         for seed in args.seeds:
-            row, result = run_one(variant, seed, args.frames)
+            row, result = run_one(variant, seed, args.frames, args.minibatch_size)
             rows = [r for r in rows if (r["variant"], r["seed"], r["frames"]) != (variant, seed, row["frames"])]
             rows.append(row)
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
