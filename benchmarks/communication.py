@@ -50,9 +50,9 @@ def run_one(variant: str, seed: int, frames: int, minibatch_size: int = 800) -> 
     wall = time.perf_counter() - start
     h = result.heldout
     return {"variant": variant, "seed": seed, "frames": result.history[-1]["frames"], "wall_s": wall,
-            "threads": torch.get_num_threads(), "preset": result.preset, "heldout_mean": h["mean"],
-            "heldout_normalized_score": h["normalized_score"], "heldout_random": h["random"],
-            "heldout_oracle": h["oracle"]}, result
+            "threads": torch.get_num_threads(), "preset": result.preset, "minibatch_size": minibatch_size,
+            "heldout_mean": h["mean"], "heldout_normalized_score": h["normalized_score"],
+            "heldout_random": h["random"], "heldout_oracle": h["oracle"]}, result
 
 
 def table(rows: list[dict], note: str = "") -> str:
