@@ -41,10 +41,11 @@ def test_every_preset_is_a_valid_run(preset):
 
 def test_presets_reuse_the_recipes_the_benchmarks_read():
     ppo = [p for p in PRESETS if p.recipe == "ppo_fast"]
-    assert ppo and all(p.settings.keys() >= RECIPES["ppo_fast"].keys() for p in ppo)
-    # a preset's own line wins over its recipe; every other recipe value is the recipe's
-    mappo = get_preset("mappo-navigation-observe_agents")
     recipe = RECIPES["ppo_fast"]
+    assert ppo and all(p.settings.keys() >= recipe.keys() for p in ppo)
+    # a preset's own line wins over its recipe; the one recipe value a PPO preset overrides is the minibatch size
+    assert all({k for k in recipe if p.settings[k] != recipe[k]} <= {"minibatch_size"} for p in ppo)
+    mappo = get_preset("mappo-navigation-observe_agents")
     assert mappo.settings["minibatch_size"] == mappo.settings["frames_per_batch"] != recipe["minibatch_size"]
     assert get_preset("ippo-navigation-observe_agents").settings.items() >= recipe.items()
     assert RECIPES["value_navigation"]["hidden_sizes"] == (128, 128)  # TOML arrays are the configs' tuples
