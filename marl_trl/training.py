@@ -41,6 +41,7 @@ from .algorithms import (
     make_optimizer,
 )
 from .algorithms.groups import PlanEntry
+from .algorithms.parts import advance_schedule
 from .checkpoint import RunState
 from .collection import WorkerReturns, check_backend, run_collection
 from .environments import cap_episodes, episode_limit, make_env
@@ -296,7 +297,7 @@ def _iteration(loop: _Loop, batch: TensorDictBase, t_iter: float) -> dict:
                 record[f"train/episode_return/{g}"] = float(np.mean(rets))
     record.update(update(run, parts.process_batch(batch), loop.device))
     if parts.exploration_module is not None:
-        parts.exploration_module.step(n)
+        advance_schedule(parts.exploration_module, n)
     eps = getattr(parts.exploration_module, "eps", None)
     if eps is not None:
         record["train/epsilon"] = float(eps)

@@ -8,6 +8,7 @@ and fixed policies are :mod:`marl_trl.algorithms.groups`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,8 +27,9 @@ from ..environments import episode_limit
 from ..models import AgentNet, MultiAgentGRU
 from ..recurrent import MultiAgentGRUModule, SequenceChunks
 
-__all__ = ["AlgorithmParts", "AlgorithmSpec", "Chain", "ScheduleGroup", "UpdaterGroup", "action_space_of", "agent_net",
-           "identity", "in_sequences", "make_optimizer", "recurrent_agent_module", "sequence_length", "sum_losses"]
+__all__ = ["AlgorithmParts", "AlgorithmSpec", "Chain", "ScheduleGroup", "UpdaterGroup", "action_space_of",
+           "advance_schedule", "agent_net", "identity", "in_sequences", "make_optimizer", "recurrent_agent_module",
+           "sequence_length", "sum_losses"]
 
 
 def identity(tensordict: TensorDictBase) -> TensorDictBase:
@@ -201,12 +203,50 @@ def action_space_of(spec: TensorSpec) -> str:
     return type(spec).__name__
 
 
+#: the (annealed value, its end, its start) attributes of TorchRL's exploration modules: ``EGreedyModule`` and
+#: ``OrnsteinUhlenbeckProcessModule`` anneal ``eps``, ``AdditiveGaussianModule`` anneals ``sigma``
+_ANNEALED = (("eps", "eps_end", "eps_init"), ("sigma", "sigma_end", "sigma_init"))
+
+
+def advance_schedule(module: nn.Module, frames: int) -> None:
+    """``module.step(frames)``, less the steps after the annealed value has reached its end.
+
+    TorchRL 0.14's exploration modules step their schedule one frame at a time (``for _ in range(frames)``, a few
+    tensor ops each) and go on doing so once the value sits at its end, where a step changes nothing: ~10 µs per
+    collected frame for the whole run (25 s of a 2.4M-frame QMIX run). This steps as TorchRL would while the value is
+    above its end and skips the rest, so the value, and every run's result, are the same.
+
+    >>> from torchrl.modules import EGreedyModule
+    >>> from torchrl.data import Categorical
+    >>> a, b = (EGreedyModule(Categorical(4), eps_init=1.0, eps_end=0.1, annealing_num_steps=1_000) for _ in "ab")
+    >>> a.step(5_000); advance_schedule(b, 5_000)
+    >>> bool(a.eps == b.eps), float(b.eps) == float(b.eps_end)
+    (True, True)
+    """
+    if isinstance(module, ScheduleGroup):
+        module.step(frames)
+        return
+    names = next((n for n in _ANNEALED if all(hasattr(module, a) for a in n)), None)
+    steps = getattr(module, "annealing_num_steps", 0)
+    if names is None or not steps:
+        module.step(frames)
+        return
+    value, end, start = (getattr(module, a) for a in names)
+    per_step = abs(float(start) - float(end)) / steps
+    left = frames
+    while left > 0 and float(value) > float(end):
+        # at least the steps the float64 estimate says remain; float32 rounding may need a few more (next round)
+        k = min(left, max(1, math.ceil((float(value) - float(end)) / per_step) if per_step > 0 else left))
+        module.step(k)
+        left -= k
+
+
 class ScheduleGroup(nn.ModuleList):
     """Several exploration modules (one per group) stepped as one: the trainer's ``exploration_module``."""
 
     def step(self, frames: int = 1) -> None:
         for module in self:
-            module.step(frames)
+            advance_schedule(module, frames)
 
 
 class UpdaterGroup:
