@@ -11,7 +11,7 @@ reached, the protocol it was measured under and the command that measured it.
 >>> find_preset("mappo", "navigation", {"n_agents": 5}) is None  # other env arguments: the generic defaults
 True
 >>> sorted(RECIPES)
-['ddpg_fast', 'ppo_fast', 'sac_fast', 'value_large_batch', 'value_many_frames', 'value_navigation']
+['ddpg_fast', 'ppo_fast', 'sac_fast', 'value_fast', 'value_large_batch', 'value_many_frames', 'value_navigation']
 """
 
 from __future__ import annotations
