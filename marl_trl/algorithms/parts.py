@@ -212,9 +212,10 @@ def advance_schedule(module: nn.Module, frames: int) -> None:
     """``module.step(frames)``, less the steps after the annealed value has reached its end.
 
     TorchRL 0.14's exploration modules step their schedule one frame at a time (``for _ in range(frames)``, a few
-    tensor ops each) and go on doing so once the value sits at its end, where a step changes nothing: ~10 µs per
-    collected frame for the whole run (25 s of a 2.4M-frame QMIX run). This steps as TorchRL would while the value is
-    above its end and skips the rest, so the value, and every run's result, are the same.
+    tensor ops each) and go on doing so once the value sits at its end, where a step changes nothing: 75-97 µs per
+    collected frame for the rest of the run on a 2-core CPU (``benchmarks/exploration_schedule.py``). This steps as
+    TorchRL would while the value is above its end and skips the rest, so the value, and every run's result, are the
+    same.
 
     >>> from torchrl.modules import EGreedyModule
     >>> from torchrl.data import Categorical
