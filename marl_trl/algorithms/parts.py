@@ -224,9 +224,7 @@ def advance_schedule(module: nn.Module, frames: int) -> None:
     >>> bool(a.eps == b.eps), float(b.eps) == float(b.eps_end)
     (True, True)
     """
-    if isinstance(module, ScheduleGroup):
-        module.step(frames)
-        return
+    # a ScheduleGroup has none of these attributes: its own step() advances each module through this function
     names = next((n for n in _ANNEALED if all(hasattr(module, a) for a in n)), None)
     steps = getattr(module, "annealing_num_steps", 0)
     if names is None or not steps:
