@@ -120,8 +120,10 @@ class ConfigBase:
         self.check_bools("share_params", "agent_id")
 
     def check_optimisation(self) -> None:
-        """``lr`` (finite > 0), ``max_grad_norm`` (finite > 0 or None) and ``optimizer``."""
+        """``lr`` (finite > 0), ``lr_end`` (finite >= 0 or None), ``max_grad_norm`` (finite > 0 or None) and
+        ``optimizer``."""
         self.check_number("lr", 0.0, low_open=True)
+        self.check_number("lr_end", 0.0, none_ok=True)
         self.check_number("max_grad_norm", 0.0, low_open=True, none_ok=True)
         self.check_choice("optimizer", OPTIMIZERS)
 

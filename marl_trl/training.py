@@ -55,6 +55,7 @@ from .updates import (
     make_replay_buffer,
     nonfinite_parameters,
     parts_to_device,
+    set_learning_rate,
     update,
 )
 
@@ -295,6 +296,8 @@ def _iteration(loop: _Loop, batch: TensorDictBase, t_iter: float) -> dict:
         for g, rets in ended.items():
             if len(ended) > 1 and rets:
                 record[f"train/episode_return/{g}"] = float(np.mean(rets))
+    if getattr(run.config, "lr_end", None) is not None:
+        record["train/lr"] = set_learning_rate(run, run.frames - n, loop.total_frames)
     record.update(update(run, parts.process_batch(batch), loop.device))
     if parts.exploration_module is not None:
         advance_schedule(parts.exploration_module, n)

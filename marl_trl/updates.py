@@ -14,8 +14,8 @@ from torchrl.envs import EnvBase
 from .algorithms.parts import AlgorithmParts, sum_losses
 from .checkpoint import RunState
 
-__all__ = ["check_sequences", "collect_checked", "make_replay_buffer", "nonfinite_parameters", "parts_to_device",
-           "update"]
+__all__ = ["check_sequences", "collect_checked", "learning_rate", "make_replay_buffer", "nonfinite_parameters",
+           "parts_to_device", "set_learning_rate", "update"]
 
 
 def make_replay_buffer(parts: AlgorithmParts, device="cpu") -> TensorDictReplayBuffer | None:
@@ -103,6 +103,33 @@ def _gradient_step(run: RunState, sample: TensorDictBase, totals: dict) -> None:
     if parts.target_updater is not None:
         parts.target_updater.step()
     totals["_n"] = totals.get("_n", 0) + 1
+
+
+def learning_rate(cfg, frames: int, total_frames: int) -> float:
+    """The learning rate after ``frames`` of a run of ``total_frames``: ``cfg.lr`` throughout when ``cfg.lr_end`` is
+    None, else linear from ``lr`` (frame 0) to ``lr_end`` (``total_frames`` and after), as CleanRL's ``anneal_lr``.
+
+    It depends on the frame count alone, so a resumed run continues the same schedule (for the same
+    ``total_frames``).
+
+    >>> from marl_trl.algorithms.value import ValueConfig
+    >>> [learning_rate(ValueConfig(lr=1e-3, lr_end=0.0), f, 1000) for f in (0, 250, 1000, 2000)]
+    [0.001, 0.00075, 0.0, 0.0]
+    >>> learning_rate(ValueConfig(lr=1e-3), 500, 1000)
+    0.001
+    """
+    end = getattr(cfg, "lr_end", None)
+    if end is None:
+        return cfg.lr
+    return cfg.lr + (end - cfg.lr) * min(1.0, frames / max(1, total_frames))
+
+
+def set_learning_rate(run: RunState, frames: int, total_frames: int) -> float:
+    """Set every parameter group of ``run.optimizer`` to :func:`learning_rate` at ``frames``; returns it."""
+    lr = learning_rate(run.config, frames, total_frames)
+    for group in run.optimizer.param_groups:
+        group["lr"] = lr
+    return lr
 
 
 def update(run: RunState, processed: TensorDictBase, device) -> dict[str, float]:

@@ -277,3 +277,26 @@ def test_resume_and_evaluate_take_the_checkpoints_env_and_refuse_another(tmp_pat
         marl_trl.train("vdn", env="navigation", total_frames=400, resume=result.checkpoint, progress=False)
     resumed = marl_trl.train("vdn", total_frames=400, resume=result.checkpoint, progress=False, eval_episodes=4)
     assert resumed.history[-1]["frames"] == 400 and resumed.normalized_score is None
+
+
+@pytest.mark.parametrize("algorithm", ["qmix", "mappo"])
+def test_lr_end_decays_the_learning_rate_linearly_and_resumes_on_the_same_schedule(tmp_path, algorithm):
+    run = tiny(algorithm, total_frames=400, lr=1e-3, lr_end=1e-4)
+    full = marl_trl.train(algorithm, env="navigation", **run)
+    lrs = [h["train/lr"] for h in full.history]
+    frames_before = [h["frames"] - 100 for h in full.history]
+    assert lrs == pytest.approx([1e-3 - 9e-4 * f / 400 for f in frames_before])
+    first = marl_trl.train(algorithm, env="navigation", log_dir=tmp_path, checkpoint_every=100,
+                           **{**run, "total_frames": 200})
+    resumed = marl_trl.train(algorithm, total_frames=400, resume=first.checkpoint, progress=False, eval_episodes=10,
+                             heldout_episodes=100)
+    # the first half decayed towards 200 frames, so resuming to 400 reads the schedule of a 400-frame run from there
+    assert [h["train/lr"] for h in resumed.history[2:]] == pytest.approx(lrs[2:])
+    constant = marl_trl.train(algorithm, env="navigation", **{**run, "lr_end": None})
+    assert "train/lr" not in constant.history[0]
+
+
+@pytest.mark.parametrize("bad", [-1e-4, float("nan"), "0.1"])
+def test_lr_end_must_be_a_finite_non_negative_number(bad):
+    with pytest.raises(ValueError, match="lr_end"):
+        marl_trl.default_config("qmix", lr_end=bad)

@@ -96,6 +96,7 @@ class COMAConfig(RecurrentFields, ConfigBase):
     loss_function: str = "l2"  # the critic's TD-error loss
     max_grad_norm: float | None = 10.0  # clip the global gradient norm (pymarl's COMA: 10)
     optimizer: str = "adam"  # "adam" or "rmsprop"
+    lr_end: float | None = None  # None: lr throughout; else lr decays linearly to lr_end at total_frames
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first field whose value makes no sense."""

@@ -117,6 +117,7 @@ class DDPGConfig(ConfigBase):
     loss_function: str = "l2"  # TD-error loss of the critic: "l2", "l1" or "smooth_l1"
     max_grad_norm: float | None = 0.5  # clip the global gradient norm (the MADDPG authors' code: 0.5)
     optimizer: str = "adam"  # "adam" or "rmsprop"
+    lr_end: float | None = None  # None: lr throughout; else lr decays linearly to lr_end at total_frames
     group_algorithms: dict = field(default_factory=dict)  # {group: "maddpg" | "iddpg" | fixed policy}; others: default
 
     def validate(self) -> None:

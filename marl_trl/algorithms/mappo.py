@@ -117,6 +117,7 @@ class PPOConfig(ConfigBase, RecurrentFields, CommFields):
     policy_head_gain: float = 0.01  # scale of the actor's output layer at init: near-uniform first policy (MAPPO)
     max_grad_norm: float | None = 10.0  # clip the global gradient norm (MAPPO: 10); None disables clipping
     optimizer: str = "adam"  # "adam" or "rmsprop"
+    lr_end: float | None = None  # None: lr throughout; else lr decays linearly to lr_end at total_frames
     # MAPPO critic input: "agent_specific" (the MAPPO paper's agent-specific global state, its suggestion 2: a shared
     # per-agent net on the root state concatenated with the agent's own observation and id; navigation with
     # observe_agents, seed 0, 1.2M frames: 0.955 against 0.883 for "state" and 0.854 for "observations"), "state" (a

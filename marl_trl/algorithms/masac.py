@@ -94,6 +94,7 @@ class SACConfig(ConfigBase):
     loss_function: str = "l2"  # TD-error loss of the critics: "l2", "l1" or "smooth_l1"
     max_grad_norm: float | None = 1.0  # clip the global gradient norm (None: no clipping)
     optimizer: str = "adam"  # "adam" or "rmsprop"
+    lr_end: float | None = None  # None: lr throughout; else lr decays linearly to lr_end at total_frames
     group_algorithms: dict = field(default_factory=dict)  # {group: "masac" | "isac" | fixed policy}; others: default
 
     def validate(self) -> None:

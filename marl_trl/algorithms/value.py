@@ -98,6 +98,7 @@ class ValueConfig(ConfigBase, RecurrentFields, CommFields):
     agent_id: bool = True  # append a one-hot agent id to the observations (lets a shared network specialise)
     max_grad_norm: float | None = 10.0  # clip the global gradient norm to this; None disables clipping
     optimizer: str = "adam"  # "adam" or "rmsprop" (RMSprop with alpha=0.99, eps=1e-5, as in pymarl)
+    lr_end: float | None = None  # None: lr throughout; else lr decays linearly to lr_end at total_frames
     mixing_embed_dim: int = 32  # QMIX only: width of the hypernetwork-generated mixing layer
     loss_function: str = "l2"  # TD-error loss: "l2", "l1" or "smooth_l1"
     n_steps: int = 1  # TD target over n steps (TorchRL's MultiStep on collected batches); 1 is TD(0)
