@@ -4,12 +4,19 @@ and IPPO at a budget that fits this machine, and what the external env costs nex
     python benchmarks/level_based_foraging.py                                   # both tasks, 3 seeds, 5 algorithms
     python benchmarks/level_based_foraging.py --tasks Foraging-8x8-2p-2f-coop-v3 --seeds 0 --frames 20000
     python benchmarks/level_based_foraging.py --throughput-only
+    python benchmarks/level_based_foraging.py --tasks Foraging-10x10-3p-3f-v3 --algorithms vdn --seeds 0 \
+        --frames 200000 --workers 32 --eval-every 40000 --label denser-updates \
+        --config '{"frames_per_batch": 1600, "batch_size": 2048, "updates_per_batch": 25, "eps_anneal_frames": 50000,
+                   "target_update": 200, "double_q": true, "buffer_size": 200000, "standardise_rewards": true}'
 
 Every run is ``marl_trl.train(algo, env=SerialEnv(8, LBForagingEnv(task)), eval_env=SerialEnv(8, ...), ...)`` with
 the generic defaults (no preset exists for LBF) except the budget and, so that exploration ends inside it,
-``eps_anneal_frames = total_frames / 2`` for the value family. QMIX's mixer reads the joint observations (LBF has no
-global state). The final evaluation is greedy, on the held-out seed, over ``--eval-episodes`` episodes. The reported
-figure is the *team* return (the sum over agents; 1.0 = all food collected), mean over seeds.
+``eps_anneal_frames = total_frames / 2`` for the value family; ``--config`` (JSON config fields, which win),
+``--workers`` (envs of the training ``SerialEnv``) and ``--eval-every`` (periodic greedy evaluations, their scores
+kept as the row's ``curve``) try other recipes, each row labelled with ``--label``. QMIX's mixer reads the joint
+observations (LBF has no global state). The final evaluation is greedy, on the held-out seed, over
+``--eval-episodes`` episodes. The reported figure is the *team* return (the sum over agents; 1.0 = all food
+collected), mean over seeds.
 
 Throughput: random actions through ``EnvBase.rollout`` of ``SerialEnv(8, LBForagingEnv)`` and of our navigation and
 simple_spread with 8 and 1,024 rows, interleaved in one run.
@@ -41,23 +48,27 @@ def lbf_env(task: str, workers: int = WORKERS) -> SerialEnv:
     return SerialEnv(workers, functools.partial(LBForagingEnv, task))
 
 
-def run_one(algorithm: str, task: str, seed: int, frames: int, eval_episodes: int) -> dict:
-    env, eval_env = lbf_env(task), lbf_env(task)
+def run_one(algorithm: str, task: str, seed: int, frames: int, eval_episodes: int, *, config: dict | None = None,
+            workers: int = WORKERS, eval_every: int | None = None, label: str = "defaults") -> dict:
+    env, eval_env = lbf_env(task, workers), lbf_env(task)
     eval_env.set_seed(123)
     overrides = {"eps_anneal_frames": frames // 2} if algorithm in ("iql", "vdn", "qmix") else {}
+    overrides.update(config or {})
     n_agents = int(task.split("-")[2][:-1])
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         result = marl_trl.train(algorithm, env=env, eval_env=eval_env, total_frames=frames, seed=seed,
-                                eval_episodes=eval_episodes, eval_every=frames, progress=False, logger=None,
-                                **overrides)
+                                eval_episodes=eval_episodes, eval_every=eval_every or frames, progress=False,
+                                logger=None, **overrides)
     wall = time.perf_counter() - start
     for e in (env, eval_env):  # the collector closes the env it ran on
         if not e.is_closed:
             e.close()
     train_returns = [h["train/episode_return"] for h in result.history if "train/episode_return" in h]
+    curve = [(h["frames"], h["eval/episode_return"] * n_agents) for h in result.history if "eval/episode_return" in h]
     return {"algorithm": algorithm, "task": task, "seed": seed, "frames": result.history[-1]["frames"],
+            "label": label, "config": overrides, "workers": workers, "curve": curve, "machine": machine(),
             "wall_s": wall, "team_return": result.eval_return * n_agents, "team_return_std": result.eval_std * n_agents,
             "last_train_team_return": train_returns[-1] * n_agents if train_returns else None,
             "eval_episodes": eval_episodes, "threads": torch.get_num_threads()}
@@ -86,25 +97,37 @@ def throughput(steps: int = 200, rounds: int = 3) -> list[dict]:
             for k, v in rates.items()]
 
 
-def table(rows: list[dict], speed: list[dict], frames_note: str) -> str:
-    out = [f"Command: `python benchmarks/level_based_foraging.py {frames_note}` ({machine()}; torch threads "
-           f"{rows[0]['threads'] if rows else torch.get_num_threads()}; ran beside one other 1-thread benchmark "
-           f"process on the 2 cores). Greedy team return "
+def table(rows: list[dict], speed: list[dict], frames_note: str, speed_machine: str | None = None) -> str:
+    machines = "; ".join(dict.fromkeys(r.get("machine", machine()) for r in rows)) or machine()
+    out = [f"Command: `python benchmarks/level_based_foraging.py {frames_note}` ({machines}; torch threads "
+           f"{rows[0]['threads'] if rows else torch.get_num_threads()}; the `defaults` rows ran beside one other "
+           f"1-thread benchmark process on the 2 cores). Greedy team return "
            f"(sum over agents, 1.0 = all food collected) on held-out episodes, mean ± std over seeds.", ""]
-    out += ["| task | algorithm | seeds | frames | team return | per seed | wall s per run (mean / max) |",
-            "|---|---|---:|---:|---:|---|---:|"]
+    out += ["| task | recipe | algorithm | seeds | frames | team return | per seed | wall s per run (mean / max) |",
+            "|---|---|---|---:|---:|---:|---|---:|"]
+    labels = list(dict.fromkeys(r.get("label", "defaults") for r in rows))
     for task in TASKS:
-        for algo in ALGORITHMS:
-            rs = [r for r in rows if r["task"] == task and r["algorithm"] == algo]
-            if not rs:
-                continue
-            v = [r["team_return"] for r in rs]
-            w = [r["wall_s"] for r in rs]
-            sd = statistics.stdev(v) if len(v) > 1 else 0.0
-            out.append(f"| {task} | {algo} | {len(rs)} | {rs[0]['frames']:,} | {statistics.mean(v):.3f} ± {sd:.3f} | "
-                       f"{', '.join(f'{x:.2f}' for x in v)} | {statistics.mean(w):.0f} / {max(w):.0f} |")
+        for label in labels:
+            for algo in ALGORITHMS:
+                rs = [r for r in rows if r["task"] == task and r["algorithm"] == algo
+                      and r.get("label", "defaults") == label]
+                if not rs:
+                    continue
+                v = [r["team_return"] for r in rs]
+                w = [r["wall_s"] for r in rs]
+                sd = statistics.stdev(v) if len(v) > 1 else 0.0
+                out.append(f"| {task} | {label} | {algo} | {len(rs)} | {rs[0]['frames']:,} | "
+                           f"{statistics.mean(v):.3f} ± {sd:.3f} | {', '.join(f'{x:.2f}' for x in v)} | "
+                           f"{statistics.mean(w):.0f} / {max(w):.0f} |")
+    for label in labels:
+        r = next(r for r in rows if r.get("label", "defaults") == label)
+        if "config" in r:
+            curve = ", ".join(f"{f // 1000}k: {x:.3f}" for f, x in r["curve"])
+            out.append(f"\n`{label}`: {r['workers']} training envs, config {json.dumps(r['config'])}; "
+                       f"greedy team return during the run ({r['algorithm']}, {r['task']}, seed {r['seed']}): {curve}.")
     if speed:
-        out += ["", "| env (random actions, `EnvBase.rollout`) | env-steps/s | × SerialEnv(8, LBF 8x8) |",
+        out += ["", f"Throughput ({speed_machine or machine()}):", "",
+                "| env (random actions, `EnvBase.rollout`) | env-steps/s | × SerialEnv(8, LBF 8x8) |",
                 "|---|---:|---:|"]
         out += [f"| {s['env']} | {s['steps_per_s']:,.0f} | {s['vs_lbf_8x8']:.1f}× |" for s in speed]
     return "\n".join(out) + "\n"
@@ -118,6 +141,11 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=24_000)
     ap.add_argument("--eval-episodes", type=int, default=48)
     ap.add_argument("--throughput-only", action="store_true")
+    ap.add_argument("--config", type=json.loads, default=None, help="JSON config fields that override the recipe")
+    ap.add_argument("--workers", type=int, default=WORKERS, help="envs in the training SerialEnv")
+    ap.add_argument("--eval-every", type=int, default=None, help="frames between periodic evaluations")
+    ap.add_argument("--label", default="defaults", help="the recipe's name in the table")
+    ap.add_argument("--skip-throughput", action="store_true", help="keep the stored throughput table")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     args = ap.parse_args()
     if args.threads:
@@ -125,18 +153,28 @@ def main() -> None:
     path = RESULTS / f"{NAME}.json"
     old = json.loads(path.read_text()) if path.exists() else {}
     rows, speed = old.get("rows", []), old.get("throughput", [])
+    for r in rows:  # rows from before rows recorded their machine ran on the file's machine
+        r.setdefault("machine", old.get("machine", machine()))
     note = f"--frames {args.frames} --eval-episodes {args.eval_episodes}"
     if not args.throughput_only:
         for task in args.tasks:
             for seed in args.seeds:
                 for algo in args.algorithms:
-                    rows = [r for r in rows if (r["task"], r["algorithm"], r["seed"]) != (task, algo, seed)]
-                    rows.append(run_one(algo, task, seed, args.frames, args.eval_episodes))
+                    key = (task, algo, seed, args.label)
+                    rows = [r for r in rows
+                            if (r["task"], r["algorithm"], r["seed"], r.get("label", "defaults")) != key]
+                    rows.append(run_one(algo, task, seed, args.frames, args.eval_episodes, config=args.config,
+                                        workers=args.workers, eval_every=args.eval_every, label=args.label))
                     print(json.dumps(rows[-1]), flush=True)
-                    save(NAME, {"machine": machine(), "rows": rows, "throughput": speed}, table(rows, speed, note))
-    speed = throughput()
-    save(NAME, {"machine": machine(), "rows": rows, "throughput": speed}, table(rows, speed, note))
-    print(table(rows, speed, note))
+                    save(NAME, {"machine": machine(), "rows": rows, "throughput": speed,
+                                "throughput_machine": old.get("throughput_machine", old.get("machine", machine()))},
+                         table(rows, speed, note))
+    speed_machine = old.get("throughput_machine", old.get("machine", machine()))
+    if not args.skip_throughput:
+        speed, speed_machine = throughput(), machine()
+    save(NAME, {"machine": machine(), "rows": rows, "throughput": speed, "throughput_machine": speed_machine},
+         table(rows, speed, note, speed_machine))
+    print(table(rows, speed, note, speed_machine))
 
 
 if __name__ == "__main__":

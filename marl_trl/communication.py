@@ -5,7 +5,8 @@
 - :class:`TarMAC` (Das et al. 2019): each round, every agent emits a signature (key) ``k_i`` and a message ``v_i``;
   each receiver attends with its own query ``q_j``, ``a_ji = softmax_i(q_j . k_i / sqrt(d_k))``, and mixes
   ``c_j = sum_i a_ji v_i`` into its state, ``h_j <- h_j + act(H_k h_j + C_k c_j)``. The attention says who listens
-  to whom.
+  to whom. ``qk_norm=True`` scores with unit-length queries and keys times a learnt temperature (cosine attention,
+  "QK-norm"), so no sender's key can grow until it takes every receiver's attention.
 
 The update is residual and its weights ``H_k``, ``C_k`` start at zero, so an untrained communicating agent computes
 exactly what the same network without messages would, and the messages' weight grows only as far as it helps. (The
@@ -30,6 +31,8 @@ References:
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import nn
@@ -125,10 +128,10 @@ class TarMAC(nn.Module):
     (torch.Size([1, 3, 2, 2]), True)
     """
 
-    def __init__(self, dim: int, key_dim: int = 16, rounds: int = 1, *,
+    def __init__(self, dim: int, key_dim: int = 16, rounds: int = 1, *, qk_norm: bool = False,
                  activation_class: type[nn.Module] = nn.Tanh, device=None) -> None:
         super().__init__()
-        self.dim, self.key_dim, self.rounds = int(dim), int(key_dim), int(rounds)
+        self.dim, self.key_dim, self.rounds, self.qk_norm = int(dim), int(key_dim), int(rounds), bool(qk_norm)
 
         def layers(d_out: int, bias: bool = True) -> nn.ModuleList:
             return nn.ModuleList(nn.Linear(dim, d_out, bias=bias, device=device) for _ in range(self.rounds))
@@ -136,14 +139,25 @@ class TarMAC(nn.Module):
         self.key, self.query, self.value = layers(key_dim, False), layers(key_dim, False), layers(dim)
         self.own, self.heard = layers(dim), layers(dim, False)
         self.activation = activation_class()
+        # QK-norm: one learnt log-temperature per round, starting where a dot product of unit vectors scaled by
+        # sqrt(key_dim) would (scores in [-sqrt(d_k), sqrt(d_k)])
+        self.log_temperature = (nn.Parameter(torch.full((self.rounds,), 0.5 * math.log(key_dim), device=device))
+                                if self.qk_norm else None)
         _zero(self.own, self.heard)
+
+    def _scores(self, k: int, h: torch.Tensor) -> torch.Tensor:
+        q, key = self.query[k](h), self.key[k](h)
+        if not self.qk_norm:
+            return q @ key.transpose(-1, -2) / self.key_dim ** 0.5
+        q, key = nn.functional.normalize(q, dim=-1), nn.functional.normalize(key, dim=-1)
+        return self.log_temperature[k].exp() * (q @ key.transpose(-1, -2))
 
     def _rounds(self, h: torch.Tensor, mask: torch.Tensor | None):
         _check(h, mask, "TarMAC")
         if mask is not None:
             mask = mask | torch.eye(h.shape[-2], dtype=torch.bool, device=h.device)  # an agent always hears itself
         for k in range(self.rounds):
-            scores = self.query[k](h) @ self.key[k](h).transpose(-1, -2) / self.key_dim ** 0.5  # [*B, n, n]
+            scores = self._scores(k, h)  # [*B, n(receiver), n(sender)]
             if mask is not None:
                 scores = scores.masked_fill(~mask, float("-inf"))
             attention = scores.softmax(-1)
@@ -160,7 +174,7 @@ class TarMAC(nn.Module):
         return torch.stack([a for _, a in self._rounds(h, mask)])
 
     def extra_repr(self) -> str:
-        return f"dim={self.dim}, key_dim={self.key_dim}, rounds={self.rounds}"
+        return f"dim={self.dim}, key_dim={self.key_dim}, rounds={self.rounds}, qk_norm={self.qk_norm}"
 
 
 class CommAgentNet(nn.Module):
@@ -177,12 +191,13 @@ class CommAgentNet(nn.Module):
         comm: ``"commnet"`` or ``"tarmac"``.
         rounds: communication rounds ``K``.
         key_dim: TarMAC's signature / query size.
+        qk_norm: TarMAC only: cosine attention with a learnt temperature (see :class:`TarMAC`).
         comm_range: when set, an agent hears only the agents within this distance; positions are read from the
             input, ``x[..., position_index : position_index + 2]`` (navigation: 0, the agent's own position).
     """
 
     def __init__(self, in_features: int, n_outputs: int, n_agents: int, *, comm: str = "tarmac", rounds: int = 1,
-                 key_dim: int = 16, comm_range: float | None = None, position_index: int = 0,
+                 key_dim: int = 16, qk_norm: bool = False, comm_range: float | None = None, position_index: int = 0,
                  hidden_sizes: tuple[int, ...] = (64, 64), activation_class: type[nn.Module] = nn.Tanh,
                  agent_id: bool = True, share_params: bool = True, device=None) -> None:
         super().__init__()
@@ -201,7 +216,8 @@ class CommAgentNet(nn.Module):
                                      device=device)
         self.activation = activation_class()
         self.comm = (CommNet(width, rounds, activation_class=activation_class, device=device) if comm == "commnet"
-                     else TarMAC(width, key_dim, rounds, activation_class=activation_class, device=device))
+                     else TarMAC(width, key_dim, rounds, qk_norm=qk_norm, activation_class=activation_class,
+                                 device=device))
         self.head = MultiAgentMLP(width, n_outputs, n_agents, centralized=False, share_params=share_params, depth=0,
                                   device=device)
 

@@ -64,7 +64,22 @@ def test_tarmac_attention_is_a_masked_softmax_over_senders():
     torch.testing.assert_close(am[..., 2, 2], torch.ones(2, 4, 2))
 
 
-@pytest.mark.parametrize("layer", [CommNet(4), TarMAC(4, key_dim=2)], ids=["commnet", "tarmac"])
+def test_tarmac_qk_norm_scores_are_cosines_times_a_learnt_temperature():
+    torch.manual_seed(0)
+    layer = TarMAC(6, key_dim=4, rounds=1, qk_norm=True)
+    h = torch.randn(5, 3, 6)
+    q = torch.nn.functional.normalize(layer.query[0](h), dim=-1)
+    k = torch.nn.functional.normalize(layer.key[0](h), dim=-1)
+    torch.testing.assert_close(layer.attention(h)[0], (2.0 * q @ k.transpose(-1, -2)).softmax(-1))  # sqrt(4) at init
+    # scaling every key by 100 leaves QK-norm's attention unchanged (the plain dot product's would saturate)
+    with torch.no_grad():
+        layer.key[0].weight.mul_(100.0)
+    torch.testing.assert_close(layer.attention(h)[0], (2.0 * q @ k.transpose(-1, -2)).softmax(-1))
+    assert layer.log_temperature.requires_grad and "qk_norm=True" in repr(layer)
+
+
+@pytest.mark.parametrize("layer", [CommNet(4), TarMAC(4, key_dim=2), TarMAC(4, key_dim=2, qk_norm=True)],
+                         ids=["commnet", "tarmac", "tarmac-qk_norm"])
 def test_comm_layers_are_permutation_equivariant_and_check_shapes(layer):
     layer = trained(layer)
     torch.manual_seed(1)
@@ -145,6 +160,8 @@ def test_every_talking_algorithm_builds_a_comm_net(algorithm):
     ({"comm": "tarmac", "comm_rounds": 0}, "comm_rounds"),
     ({"comm": "commnet", "comm_range": -1.0}, "comm_range"),
     ({"comm": "commnet", "comm_position": -1}, "comm_position"),
+    ({"comm": "commnet", "comm_qk_norm": True}, "comm_qk_norm"),
+    ({"comm": "tarmac", "comm_qk_norm": 1}, "comm_qk_norm"),
 ])
 def test_bad_comm_settings_are_refused(bad, match):
     env = envs.make_env("navigation", num_envs=2, seed=0)

@@ -271,7 +271,8 @@ def agent_net(cfg: Any, env: EnvBase, in_features: int, n_outputs: int, n_agents
         return AgentNet(in_features, n_outputs, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
                         hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
     return CommAgentNet(in_features, n_outputs, n_agents, comm=kind, rounds=cfg.comm_rounds,
-                        key_dim=cfg.comm_key_dim, comm_range=cfg.comm_range, position_index=cfg.comm_position,
+                        key_dim=cfg.comm_key_dim, qk_norm=cfg.comm_qk_norm, comm_range=cfg.comm_range,
+                        position_index=cfg.comm_position,
                         hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class,
                         agent_id=cfg.agent_id, share_params=cfg.share_params, device=env.device)
 
