@@ -27,7 +27,9 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import shlex
 import statistics
+import sys
 import time
 import warnings
 
@@ -98,11 +100,8 @@ def throughput(steps: int = 200, rounds: int = 3) -> list[dict]:
 
 
 def table(rows: list[dict], speed: list[dict], frames_note: str, speed_machine: str | None = None) -> str:
-    machines = "; ".join(dict.fromkeys(r.get("machine", machine()) for r in rows)) or machine()
-    out = [f"Command: `python benchmarks/level_based_foraging.py {frames_note}` ({machines}; torch threads "
-           f"{rows[0]['threads'] if rows else torch.get_num_threads()}; the `defaults` rows ran beside one other "
-           f"1-thread benchmark process on the 2 cores). Greedy team return "
-           f"(sum over agents, 1.0 = all food collected) on held-out episodes, mean ± std over seeds.", ""]
+    out = ["Greedy team return (sum over agents, 1.0 = all food collected) on held-out episodes, mean ± std over "
+           "seeds; how each recipe's rows were made is below the table.", ""]
     out += ["| task | recipe | algorithm | seeds | frames | team return | per seed | wall s per run (mean / max) |",
             "|---|---|---|---:|---:|---:|---|---:|"]
     labels = list(dict.fromkeys(r.get("label", "defaults") for r in rows))
@@ -120,11 +119,16 @@ def table(rows: list[dict], speed: list[dict], frames_note: str, speed_machine: 
                            f"{statistics.mean(v):.3f} ± {sd:.3f} | {', '.join(f'{x:.2f}' for x in v)} | "
                            f"{statistics.mean(w):.0f} / {max(w):.0f} |")
     for label in labels:
-        r = next(r for r in rows if r.get("label", "defaults") == label)
-        if "config" in r:
-            curve = ", ".join(f"{f // 1000}k: {x:.3f}" for f, x in r["curve"])
-            out.append(f"\n`{label}`: {r['workers']} training envs, config {json.dumps(r['config'])}; "
-                       f"greedy team return during the run ({r['algorithm']}, {r['task']}, seed {r['seed']}): {curve}.")
+        rs = [r for r in rows if r.get("label", "defaults") == label]
+        runs = dict.fromkeys((r.get("command", frames_note), r.get("machine", machine()), r["threads"],
+                              r.get("note") or "alone") for r in rs)
+        out.append(f"\n`{label}`: " + "; ".join(f"`python benchmarks/level_based_foraging.py {c}` ({m}; torch "
+                                                f"threads {t}; {n})" for c, m, t, n in runs) + ".")
+        for r in rs:
+            if r.get("curve"):
+                curve = ", ".join(f"{f // 1000}k: {x:.3f}" for f, x in r["curve"])
+                out.append(f"Greedy team return during the run ({r['algorithm']}, {r['task']}, seed {r['seed']}, "
+                           f"{r['workers']} training envs): {curve}.")
     if speed:
         out += ["", f"Throughput ({speed_machine or machine()}):", "",
                 "| env (random actions, `EnvBase.rollout`) | env-steps/s | × SerialEnv(8, LBF 8x8) |",
@@ -146,6 +150,7 @@ def main() -> None:
     ap.add_argument("--eval-every", type=int, default=None, help="frames between periodic evaluations")
     ap.add_argument("--label", default="defaults", help="the recipe's name in the table")
     ap.add_argument("--skip-throughput", action="store_true", help="keep the stored throughput table")
+    ap.add_argument("--note", default=None, help="how the runs ran (load beside them), kept with each row")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     args = ap.parse_args()
     if args.threads:
@@ -165,6 +170,7 @@ def main() -> None:
                             if (r["task"], r["algorithm"], r["seed"], r.get("label", "defaults")) != key]
                     rows.append(run_one(algo, task, seed, args.frames, args.eval_episodes, config=args.config,
                                         workers=args.workers, eval_every=args.eval_every, label=args.label))
+                    rows[-1].update(command=" ".join(shlex.quote(a) for a in sys.argv[1:]), note=args.note)
                     print(json.dumps(rows[-1]), flush=True)
                     save(NAME, {"machine": machine(), "rows": rows, "throughput": speed,
                                 "throughput_machine": old.get("throughput_machine", old.get("machine", machine()))},
