@@ -5,10 +5,11 @@
     python benchmarks/presets.py --table                                          # rewrite the table from the JSON
 
 Every run is ``marl_trl.train(preset.algorithm, env=preset.env, env_kwargs=preset.env_kwargs, seed=s)`` and
-nothing else: the defaults a user gets, i.e. the preset. Its final evaluation is the held-out protocol of
-:func:`marl_trl.evaluation.heldout_evaluation`: 2,000 episodes on a seed no training or periodic evaluation uses,
-one per env row, with the random and oracle policies run on the same episodes (a paired normalized score). Over
-seeds: mean ± std, the interquartile mean and a 95% stratified-bootstrap interval (:mod:`marl_trl.stats`).
+nothing else (and a ``when`` preset's fields, e.g. ``comm="commnet"``): the defaults a user gets, i.e. the preset.
+Its final evaluation is the held-out protocol of :func:`marl_trl.evaluation.heldout_evaluation`: 2,000 episodes on a
+seed no training or periodic evaluation uses, one per env row, with the random and oracle policies run on the same
+episodes (a paired normalized score). Over seeds: mean ± std, the interquartile mean and a 95% stratified-bootstrap
+interval (:mod:`marl_trl.stats`).
 
 Runs are appended to ``benchmarks/results/presets.json`` one at a time (an interrupted sweep keeps what finished);
 ``presets.md`` is the table. Two sweeps may run side by side (``--threads 1 --out <part>`` each, then ``--table
@@ -34,7 +35,9 @@ NAME = "presets"
 def run_one(preset_name: str, seed: int) -> dict:
     p = get_preset(preset_name)
     start = time.perf_counter()
-    result = marl_trl.train(p.algorithm, env=p.env, env_kwargs=p.env_kwargs, seed=seed, progress=False, logger=None)
+    # a preset with `when` applies to runs that set those fields: pass them, as a user would
+    result = marl_trl.train(p.algorithm, env=p.env, env_kwargs=p.env_kwargs, seed=seed, progress=False, logger=None,
+                            **p.when)
     wall = time.perf_counter() - start
     if result.preset != p.name:
         raise RuntimeError(f"train picked preset {result.preset!r}, expected {p.name!r}")

@@ -133,7 +133,8 @@ def _run(args: argparse.Namespace) -> int:
             return 0
         for p in rows:
             kwargs = "".join(f" {k}={v}" for k, v in p["env_kwargs"].items())
-            print(f"{p['name']}\n  train {p['algorithm']} on {p['env']}{kwargs}, "
+            when = "".join(f", when {k}={v!r}" for k, v in p.get("when", {}).items())
+            print(f"{p['name']}\n  train {p['algorithm']} on {p['env']}{kwargs}{when}, "
                   f"{p['settings'].get('total_frames', 'default'):,} frames\n"
                   f"  {p['result'].get('figure', '-')} [{p['result'].get('protocol', '')}]\n"
                   f"  measured by: {p['result'].get('command', '-')}")

@@ -1,5 +1,8 @@
 """Shipped presets: the measured recipe ``marl_trl.train(algorithm, env=name)`` uses for an (algorithm, env,
 env arguments) triple, read from the package data file ``presets.toml`` (the benchmarks read the same table).
+A preset with ``when`` (config fields and values, e.g. ``{comm = "commnet"}``) is the recipe of that triple *when the
+run sets those fields*: ``train("mappo", env="navigation", comm="commnet")`` gets the recipe measured with messages,
+``train("mappo", env="navigation")`` the one without.
 
 A preset holds run settings (``total_frames``, ``num_envs``) and config fields; explicit arguments of ``train`` win
 over it, and a triple without a preset gets the generic defaults. Every preset carries ``result``: the figure it
@@ -10,6 +13,8 @@ reached, the protocol it was measured under and the command that measured it.
 ('mappo-navigation-observe_agents', 1200000, 2400)
 >>> find_preset("mappo", "navigation", {"n_agents": 5}) is None  # other env arguments: the generic defaults
 True
+>>> find_preset("mappo", "navigation", {}, {"comm": "commnet"}).name, find_preset("mappo", "navigation", {}).name
+('mappo-navigation-commnet', 'mappo-navigation')
 >>> sorted(RECIPES)
 ['ddpg_fast', 'ppo_fast', 'sac_fast', 'value_fast', 'value_large_batch', 'value_many_frames', 'value_navigation']
 """
@@ -38,6 +43,7 @@ class Preset:
     settings: dict
     recipe: str | None
     result: dict
+    when: dict = dataclasses.field(default_factory=dict)  # config fields the run must set (to these values)
 
     def run_settings(self) -> dict:
         """``train`` arguments of the preset (``total_frames``, ``num_envs``)."""
@@ -47,8 +53,11 @@ class Preset:
         """Config fields of the preset."""
         return {k: v for k, v in self.settings.items() if k not in RUN_SETTINGS}
 
-    def matches(self, algorithm: str, env: str, env_kwargs: dict | None) -> bool:
-        return self.algorithm == algorithm and self.env == env and dict(env_kwargs or {}) == self.env_kwargs
+    def matches(self, algorithm: str, env: str, env_kwargs: dict | None, overrides: dict | None = None) -> bool:
+        """The triple is this preset's, and the run's config ``overrides`` set every field of ``when``."""
+        given = overrides or {}
+        return (self.algorithm == algorithm and self.env == env and dict(env_kwargs or {}) == self.env_kwargs
+                and all(k in given and _plain(given[k]) == v for k, v in self.when.items()))
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -67,11 +76,12 @@ def _load() -> tuple[dict[str, dict], list[Preset]]:
         row = dict(row)
         name, algorithm, env = row.pop("name"), row.pop("algorithm"), row.pop("env")
         env_kwargs, recipe, result = dict(row.pop("env_kwargs", {})), row.pop("recipe", None), row.pop("result", {})
+        when = {k: _plain(v) for k, v in row.pop("when", {}).items()}
         if recipe is not None and recipe not in recipes:
             raise ValueError(f"presets.toml: preset {name!r} names an unknown recipe {recipe!r}; recipes are "
                              f"{sorted(recipes)}.")
-        settings = {**(recipes[recipe] if recipe else {}), **{k: _plain(v) for k, v in row.items()}}
-        presets.append(Preset(name, algorithm, env, env_kwargs, settings, recipe, dict(result)))
+        settings = {**(recipes[recipe] if recipe else {}), **{k: _plain(v) for k, v in row.items()}, **when}
+        presets.append(Preset(name, algorithm, env, env_kwargs, settings, recipe, dict(result), when))
     names = [p.name for p in presets]
     if len(set(names)) != len(names):
         raise ValueError(f"presets.toml: preset names repeat: {names}.")
@@ -94,9 +104,12 @@ def list_presets(algorithm: str | None = None, env: str | None = None) -> list[d
     return [p.as_dict() for p in PRESETS if algorithm in (None, p.algorithm) and env in (None, p.env)]
 
 
-def find_preset(algorithm: str, env: str | None, env_kwargs: dict | None = None) -> Preset | None:
-    """The preset of (``algorithm``, ``env``, ``env_kwargs``), or ``None`` where none was measured."""
-    return next((p for p in PRESETS if p.matches(algorithm, env, env_kwargs)), None)
+def find_preset(algorithm: str, env: str | None, env_kwargs: dict | None = None,
+                overrides: dict | None = None) -> Preset | None:
+    """The preset of (``algorithm``, ``env``, ``env_kwargs``) and the run's config ``overrides``, or ``None`` where
+    none was measured: of the presets that match, the one whose ``when`` names the most fields."""
+    found = [p for p in PRESETS if p.matches(algorithm, env, env_kwargs, overrides)]
+    return max(found, key=lambda p: len(p.when)) if found else None
 
 
 def get_preset(name: str) -> Preset:

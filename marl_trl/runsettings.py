@@ -90,7 +90,9 @@ def resolve_run(algorithm: str | Mapping, env, env_kwargs: dict | None, *, total
         max_episode_steps = max_episode_steps or ckpt.get("max_episode_steps")
         log_dir = log_dir if log_dir is not None else str(Path(resume).parent)
     env = "navigation" if env is None else env
-    chosen = None if plan else resolve_preset(name, env, env_kwargs, preset)  # a resumed run: its budget only
+    # a resumed run: its budget only, from the preset its checkpointed config matches
+    fields = overrides if ckpt is None or plan else dataclasses.asdict(cfg)
+    chosen = None if plan else resolve_preset(name, env, env_kwargs, preset, fields)
     if ckpt is None:
         cfg = default_config(name, **merge_plan(overrides, plan)) if plan else default_config(
             name, env=env, env_kwargs=env_kwargs, preset=chosen.name if chosen else None, **overrides)

@@ -30,13 +30,15 @@ def test_every_preset_is_a_valid_run(preset):
     assert preset.algorithm in marl_trl.list_algorithms() and preset.env in marl_trl.list_envs()
     env = marl_trl.make_env(preset.env, num_envs=2, **preset.env_kwargs)  # its env arguments exist
     marl_trl.algorithms.check_compatible(preset.algorithm, env)
-    cfg = default_config(preset.algorithm, env=preset.env, env_kwargs=preset.env_kwargs)
+    cfg = default_config(preset.algorithm, env=preset.env, env_kwargs=preset.env_kwargs, **preset.when)
     fields = {f.name for f in dataclasses.fields(get_spec(preset.algorithm).config_cls)}
     assert set(preset.config_overrides()) <= fields
     assert all(getattr(cfg, k) == v for k, v in preset.config_overrides().items())
     assert set(preset.run_settings()) <= set(RUN_SETTINGS) and preset.run_settings()["total_frames"] > 0
     assert preset.result.get("figure") and preset.result.get("protocol") and preset.result.get("command")
-    assert find_preset(preset.algorithm, preset.env, preset.env_kwargs) is preset  # one preset per triple
+    # one preset per triple (and per `when`: the config fields a run sets to get that recipe)
+    assert find_preset(preset.algorithm, preset.env, preset.env_kwargs, preset.when) is preset
+    assert preset.settings.items() >= preset.when.items()  # a named `when` preset sets its own condition
 
 
 def test_presets_reuse_the_recipes_the_benchmarks_read():
@@ -70,6 +72,31 @@ def test_defaults_are_the_preset_and_explicit_arguments_win():
     other = resolve_run("mappo", "navigation", {"n_agents": 4}, total_frames=None, seed=0, num_envs=None)
     assert other.preset is None and other.config == default_config("mappo")  # an unmeasured triple: generic
     assert resolve_run("mappo", None, None, total_frames=None, seed=0, num_envs=None).preset.name == "mappo-navigation"
+
+
+def test_a_when_preset_applies_only_to_runs_that_set_its_fields():
+    comm = get_preset("mappo-navigation-commnet")
+    assert comm.when == {"comm": "commnet"}
+    r = resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None, overrides={"comm": "commnet"})
+    assert r.preset is comm and r.config.comm == "commnet"
+    want = (comm.settings["total_frames"], comm.settings["num_epochs"], comm.settings["lr_end"])
+    assert (r.total_frames, r.config.num_epochs, r.config.lr_end) == want
+    for overrides in ({}, {"comm": "tarmac"}, {"comm": None}):  # without messages, or other ones: the plain recipe
+        other = resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None, overrides=overrides)
+        assert other.preset.name == "mappo-navigation" and other.config.num_epochs != comm.settings["num_epochs"]
+    mine = resolve_run("mappo", "navigation", {}, total_frames=2400, seed=0, num_envs=None,
+                       overrides={"comm": "commnet", "num_epochs": 2})
+    assert (mine.preset, mine.total_frames, mine.config.num_epochs) == (comm, 2400, 2)  # explicit arguments win
+    assert resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None,
+                       preset="mappo-navigation-commnet").config.comm == "commnet"  # named: its condition comes too
+
+
+def test_a_resumed_run_keeps_the_budget_of_the_when_preset_its_config_matches(tmp_path):
+    r = marl_trl.train("mappo", env="navigation", comm="commnet", total_frames=2400, num_envs=96, seed=0,
+                       progress=False, logger=None, log_dir=tmp_path, eval_episodes=4, heldout_episodes=16)
+    resumed = resolve_run("mappo", None, None, total_frames=None, seed=0, num_envs=None, resume=r.checkpoint)
+    assert resumed.preset.name == "mappo-navigation-commnet" and resumed.config.comm == "commnet"
+    assert resumed.total_frames == get_preset("mappo-navigation-commnet").settings["total_frames"]
 
 
 def test_bad_presets_are_refused_with_the_valid_choices():

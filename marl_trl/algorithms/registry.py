@@ -91,7 +91,7 @@ def default_config(name: str, *, env: str | None = None, env_kwargs: dict | None
     """
     spec = get_spec(name)
     _check_overrides(spec.name, spec.config_cls, overrides)
-    chosen = resolve_preset(spec.name, env, env_kwargs, preset)
+    chosen = resolve_preset(spec.name, env, env_kwargs, preset, overrides)
     if chosen is None:
         return spec.config_cls(**overrides)
     try:
@@ -101,14 +101,15 @@ def default_config(name: str, *, env: str | None = None, env_kwargs: dict | None
                          f"{overrides}; pass preset=None for the generic defaults)") from None
 
 
-def resolve_preset(name: str, env: Any, env_kwargs: dict | None = None, preset: str | None = "auto") -> Preset | None:
-    """The preset that applies to algorithm ``name`` on ``env``: the match of ``presets.toml`` for ``"auto"``
-    (``None`` where none was measured, or ``env`` is not a registered name), none for ``None``, or the named one,
-    which must be a preset of ``name`` (and of ``env`` when an env name is given)."""
+def resolve_preset(name: str, env: Any, env_kwargs: dict | None = None, preset: str | None = "auto",
+                   overrides: Mapping | None = None) -> Preset | None:
+    """The preset that applies to algorithm ``name`` on ``env`` with the config ``overrides``: the match of
+    ``presets.toml`` for ``"auto"`` (``None`` where none was measured, or ``env`` is not a registered name), none for
+    ``None``, or the named one, which must be a preset of ``name`` (and of ``env`` when an env name is given)."""
     if preset is None or preset is False:
         return None
     if preset == "auto":
-        return find_preset(name, env, env_kwargs) if isinstance(env, str) else None
+        return find_preset(name, env, env_kwargs, dict(overrides or {})) if isinstance(env, str) else None
     if not isinstance(preset, str):
         raise TypeError(f"preset must be 'auto', None or a preset name, got {type(preset).__name__}.")
     chosen = get_preset(preset)
