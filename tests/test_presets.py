@@ -81,9 +81,15 @@ def test_a_when_preset_applies_only_to_runs_that_set_its_fields():
     assert r.preset is comm and r.config.comm == "commnet"
     want = (comm.settings["total_frames"], comm.settings["num_epochs"], comm.settings["lr_end"])
     assert (r.total_frames, r.config.num_epochs, r.config.lr_end) == want
-    for overrides in ({}, {"comm": "tarmac"}, {"comm": None}):  # without messages, or other ones: the plain recipe
+    for overrides in ({}, {"comm": None}):  # without messages: the plain recipe
         other = resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None, overrides=overrides)
         assert other.preset.name == "mappo-navigation" and other.config.num_epochs != comm.settings["num_epochs"]
+    tarmac = resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None,
+                         overrides={"comm": "tarmac"})  # other messages: their own recipe
+    assert tarmac.preset.name == "mappo-navigation-tarmac" and tarmac.config.comm_qk_norm is True
+    plain = resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None,
+                        overrides={"comm": "tarmac", "comm_qk_norm": False})
+    assert plain.preset.name == "mappo-navigation-tarmac" and plain.config.comm_qk_norm is False
     mine = resolve_run("mappo", "navigation", {}, total_frames=2400, seed=0, num_envs=None,
                        overrides={"comm": "commnet", "num_epochs": 2})
     assert (mine.preset, mine.total_frames, mine.config.num_epochs) == (comm, 2400, 2)  # explicit arguments win
