@@ -161,6 +161,13 @@ def main() -> None:
     for r in rows:  # rows from before rows recorded their machine ran on the file's machine
         r.setdefault("machine", old.get("machine", machine()))
     note = f"--frames {args.frames} --eval-episodes {args.eval_episodes}"
+    speed_machine = old.get("throughput_machine", old.get("machine", machine()))
+
+    def store() -> str:
+        text = table(rows, speed, note, speed_machine)
+        save(NAME, {"machine": machine(), "rows": rows, "throughput": speed, "throughput_machine": speed_machine}, text)
+        return text
+
     if not args.throughput_only:
         for task in args.tasks:
             for seed in args.seeds:
@@ -172,16 +179,10 @@ def main() -> None:
                                         workers=args.workers, eval_every=args.eval_every, label=args.label))
                     rows[-1].update(command=" ".join(shlex.quote(a) for a in sys.argv[1:]), note=args.note)
                     print(json.dumps(rows[-1]), flush=True)
-                    save(NAME, {"machine": machine(), "rows": rows, "throughput": speed,
-                                "throughput_machine": old.get("throughput_machine", old.get("machine", machine()))},
-                         table(rows, speed, note))
-    speed_machine = old.get("throughput_machine", old.get("machine", machine()))
+                    store()
     if not args.skip_throughput:
         speed, speed_machine = throughput(), machine()
-    save(NAME, {"machine": machine(), "rows": rows, "throughput": speed, "throughput_machine": speed_machine},
-         table(rows, speed, note, speed_machine))
-    print(table(rows, speed, note, speed_machine))
-
+    print(store())
 
 if __name__ == "__main__":
     main()
