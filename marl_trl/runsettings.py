@@ -91,8 +91,8 @@ def resolve_run(algorithm: str | Mapping, env, env_kwargs: dict | None, *, total
         log_dir = log_dir if log_dir is not None else str(Path(resume).parent)
     env = "navigation" if env is None else env
     # a resumed run: its budget only, from the preset its checkpointed config matches
-    fields = overrides if ckpt is None or plan else dataclasses.asdict(cfg)
-    chosen = None if plan else resolve_preset(name, env, env_kwargs, preset, fields)
+    chosen = None if plan else resolve_preset(name, env, env_kwargs, preset,
+                                              overrides if ckpt is None else dataclasses.asdict(cfg))
     if ckpt is None:
         cfg = default_config(name, **merge_plan(overrides, plan)) if plan else default_config(
             name, env=env, env_kwargs=env_kwargs, preset=chosen.name if chosen else None, **overrides)

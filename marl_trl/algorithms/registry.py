@@ -109,7 +109,7 @@ def resolve_preset(name: str, env: Any, env_kwargs: dict | None = None, preset: 
     if preset is None or preset is False:
         return None
     if preset == "auto":
-        return find_preset(name, env, env_kwargs, dict(overrides or {})) if isinstance(env, str) else None
+        return find_preset(name, env, env_kwargs, overrides) if isinstance(env, str) else None
     if not isinstance(preset, str):
         raise TypeError(f"preset must be 'auto', None or a preset name, got {type(preset).__name__}.")
     chosen = get_preset(preset)
