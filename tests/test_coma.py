@@ -58,6 +58,30 @@ def test_the_advantage_is_the_taken_value_minus_the_policy_average_over_own_acti
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
 
 
+def test_the_td_lambda_advantage_is_the_return_minus_the_same_counterfactual_baseline():
+    """``advantage_value="td_lambda"``: ``A_a = G^λ_a − Σ_u' π_a(u') Q(s, (u_−a, u'))[u']``, the critic's TD(λ)
+    targets in place of its ``Q(s, u)``; the baseline, the targets and the critic's loss are those of the paper's
+    advantage (the same networks), on a [2, 3, 4] batch."""
+    env = envs.make_env("navigation", num_envs=2, seed=0)
+    td = _batch(env, (2, 3, 4), seed=3)
+    out = {}
+    for value in ("q", "td_lambda"):
+        torch.manual_seed(0)
+        loss = build("coma", env, hidden_sizes=(16,), frames_per_batch=8, advantage_value=value).loss
+        batch = td.clone()
+        torch.manual_seed(1)  # the same sampled next actions where the sequence ends
+        out[value] = (loss(batch), batch["agents", "advantage"], loss)
+    (l_q, adv_q, loss_q), (l_r, adv_r, _) = out["q"], out["td_lambda"]
+    with torch.no_grad():
+        u = td["agents", "action"]
+        q_taken = loss_q.gather(loss_q.q_values(td, u), u)
+        torch.manual_seed(1)
+        targets = loss_q.value_targets(td.clone())
+    torch.testing.assert_close(adv_r, adv_q - q_taken + targets, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(l_r["loss_critic"], l_q["loss_critic"])
+    assert not torch.allclose(adv_r, adv_q)
+
+
 def test_td_lambda_targets_follow_the_recursion_with_an_episode_end_inside_the_sequence():
     """``G_t = r_t + γ V_{t+1}`` where the episode ends (0 when terminated) or the sequence does, else
     ``r_t + γ [(1 − λ) V_{t+1} + λ G_{t+1}]``, with ``V_{t+1} = Q'(s_{t+1}, u_{t+1})[u_{t+1,a}]`` from the target
@@ -171,6 +195,7 @@ def test_the_agent_specific_critic_reads_each_agents_own_observation_in_its_own_
     ("clip_epsilon", 1.0, r"clip_epsilon must be a number in \(0, 1\) or None"),
     ("critic_input", "joint", "critic_input must be one of"),
     ("standardise_rewards", 1, "standardise_rewards must be a bool"),
+    ("advantage_value", "return", "advantage_value must be one of"),
 ])
 def test_bad_fields_are_refused_with_the_field_name(field, value, message):
     with pytest.raises(ValueError, match=message):

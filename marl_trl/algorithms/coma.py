@@ -60,6 +60,7 @@ from .value import make_target_updater
 __all__ = ["SPECS", "COMAConfig", "COMALoss", "build_coma"]
 
 _CRITIC_INPUTS = ("state", "agent_specific")  # MAPPO's critic inputs, less "observations" (no joint-obs option)
+_ADVANTAGE_VALUES = ("q", "td_lambda")  # COMALoss's advantage_value
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,10 @@ class COMAConfig(RecurrentFields, ConfigBase):
     # has none); "agent_specific" = the state and the agent's own observation (COMA's critic; on navigation
     # observe_agents it scored 0.316 against the state-only 0.377, seed 0: benchmarks/results/coma_navigation.jsonl)
     critic_input: str = "state"
+    # the value of the taken joint action in the advantage A_a = V_taken − Σ_u' π_a(u') Q(s, (u_−a, u')):
+    # "q" = the critic's Q(s, u) (the paper); "td_lambda" = the TD(λ) return the critic regresses on (sampled
+    # rewards, bootstrapped from the target critic), the baseline unchanged
+    advantage_value: str = "q"
     standardise_rewards: bool = False  # the team reward standardised with running mean/std before the critic sees it
     critic_coeff: float = 1.0  # weight of the critic's loss in the summed loss
     # float in (0, 1): Polyak SoftUpdate of the target critic after every update; int >= 1: HardUpdate, copied
@@ -107,6 +112,7 @@ class COMAConfig(RecurrentFields, ConfigBase):
         self.check_number("clip_epsilon", 0.0, 1.0, low_open=True, high_open=True, none_ok=True)
         self.check_bools("normalize_advantage", "standardise_rewards")
         self.check_choice("critic_input", _CRITIC_INPUTS)
+        self.check_choice("advantage_value", _ADVANTAGE_VALUES)
         self.check_number("critic_coeff", 0.0, low_open=True)
         self.check_number("policy_head_gain", 0.0, low_open=True)
         tu = self.target_update
@@ -131,6 +137,8 @@ class COMALoss(LossModule):
         clip_epsilon: ``None`` for COMA's ``−A log π``; else PPO's clipped objective
             ``−min(ρ A, clip(ρ, 1 ± ε) A)``, ``ρ = π(u) / π_old(u)`` from ``tensor_keys.sample_log_prob``.
         normalize_advantage: standardise the advantage over the batch before the actor's loss.
+        advantage_value: ``"q"`` for the critic's ``Q(s, u)`` as the taken value (the paper), ``"td_lambda"`` for the
+            TD(λ) return the critic regresses on (the baseline is the same counterfactual sum).
 
     Returns ``loss_actor``, ``loss_critic``, ``loss_entropy`` and, for logging, ``entropy`` and ``advantage`` (the
     mean absolute advantage); writes the per-agent advantage ``[*B, T, n]`` to ``tensor_keys.advantage``.
@@ -168,7 +176,8 @@ class COMALoss(LossModule):
 
     def __init__(self, actor_network, critic_network: TensorDictModule, *, gamma: float = 0.99, lmbda: float = 0.8,
                  entropy_coeff: float = 0.01, critic_coeff: float = 1.0, loss_function: str = "l2",
-                 clip_epsilon: float | None = None, normalize_advantage: bool = False) -> None:
+                 clip_epsilon: float | None = None, normalize_advantage: bool = False,
+                 advantage_value: str = "q") -> None:
         super().__init__()
         self.convert_to_functional(actor_network, "actor_network")
         self.convert_to_functional(critic_network, "critic_network", create_target_params=True)
@@ -176,6 +185,9 @@ class COMALoss(LossModule):
         self.entropy_coeff, self.critic_coeff, self.loss_function = float(entropy_coeff), float(critic_coeff), \
             loss_function
         self.clip_epsilon, self.normalize_advantage = clip_epsilon, bool(normalize_advantage)
+        if advantage_value not in _ADVANTAGE_VALUES:
+            raise ValueError(f"advantage_value must be one of {_ADVANTAGE_VALUES}, got {advantage_value!r}.")
+        self.advantage_value = advantage_value
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # the TD(λ) targets are computed here, from the keys above
@@ -235,7 +247,8 @@ class COMALoss(LossModule):
         q_taken = self.gather(q, action)
         loss_critic = distance_loss(q_taken, targets, self.loss_function).mean()
         with torch.no_grad():
-            advantage = q_taken - (dist.probs * q).sum(-1)  # the counterfactual baseline: own action marginalised
+            taken = q_taken if self.advantage_value == "q" else targets
+            advantage = taken - (dist.probs * q).sum(-1)  # the counterfactual baseline: own action marginalised
         tensordict.set(k.advantage, advantage)
         entropy = dist.entropy()
         log_prob = dist.log_prob(action)
@@ -277,7 +290,7 @@ def build_coma(env: EnvBase, cfg: COMAConfig) -> AlgorithmParts:
                               out_keys=[(g, "counterfactual_q")])
     loss = COMALoss(actor, critic, gamma=cfg.gamma, lmbda=cfg.td_lambda, entropy_coeff=cfg.entropy_coeff,
                     critic_coeff=cfg.critic_coeff, loss_function=cfg.loss_function, clip_epsilon=cfg.clip_epsilon,
-                    normalize_advantage=cfg.normalize_advantage)
+                    normalize_advantage=cfg.normalize_advantage, advantage_value=cfg.advantage_value)
     loss.set_keys(action=(g, "action"), q_values=(g, "counterfactual_q"), advantage=(g, "advantage"),
                   sample_log_prob=(g, "action_log_prob"))
     # on-policy sequences: each env row's whole collected stretch (frames_per_batch / rows steps; seq_len cuts it)
