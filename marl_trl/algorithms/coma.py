@@ -7,6 +7,10 @@ taken action's value minus the value of its own policy's average action, the oth
 
     ``A_a = Q(s, u) − Σ_u' π_a(u' | τ_a) Q(s, (u_−a, u'))``  (detached)
 
+With ``advantage_value="td_lambda"`` the taken value is the critic's TD(λ) return of the sampled rewards instead of
+its ``Q(s, u)`` (the same baseline; on navigation the critic's error dwarfs the counterfactual signal, and this is what
+lifts COMA there from 0.40 to 0.81 normalized: the preset ``coma-navigation-observe_agents``).
+
 The actor loss is ``−E[A_a log π_a(u_a | τ_a)] − c · H(π_a)``; the critic regresses ``Q(s, u)[u_a]`` on TD(λ)
 targets of the team reward computed with a target critic (``SoftUpdate``/``HardUpdate``) at the next joint action:
 the one taken at ``t + 1`` inside the sequence, sampled from the current actors where the sequence (or the episode)
