@@ -10,7 +10,8 @@
 3. Cross-play on the league's evaluation episodes (200 greedy episodes, seed 4242): self-play's final adversaries
    and prey against each other and against the league's final mains.
 
-Writes ``benchmarks/results/league/`` (league.json, payoff.md, payoff.png, ratings.png, summary.json/md).
+Writes ``benchmarks/results/<--out>/`` (default ``league``; league.json, payoff.md, payoff.png, ratings.png,
+summary.json/md).
 """
 
 from __future__ import annotations
@@ -29,8 +30,6 @@ from marl_trl.algorithms.registry import group_policy_from_checkpoint
 from marl_trl.presets import RECIPES
 from marl_trl.selfplay import CATCH_REWARD, play_match
 
-OUT = RESULTS / "league"
-
 
 def catches(adversaries, prey, env, seed: int) -> float:
     return float(play_match([adversaries, prey], env, seed)["adversaries"].mean()) / CATCH_REWARD
@@ -44,6 +43,7 @@ def main() -> None:
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--log-dir", default="runs/league-bench")
     ap.add_argument("--note", default="")
+    ap.add_argument("--out", default="league", help="results folder under benchmarks/results (one per seed)")
     args = ap.parse_args()
     start = time.perf_counter()
     out = marl_trl.league(env="simple_tag", generations=args.generations,
@@ -65,16 +65,18 @@ def main() -> None:
              "league_adv_vs_league_prey": catches(lg["adversaries"], lg["agents"], env, seed),
              "league_adv_vs_selfplay_prey": catches(lg["adversaries"], sp["agents"], env, seed),
              "selfplay_adv_vs_league_prey": catches(sp["adversaries"], lg["agents"], env, seed)}
-    OUT.mkdir(parents=True, exist_ok=True)
+    out_dir = RESULTS / args.out
+    out_dir.mkdir(parents=True, exist_ok=True)
     for f in ("league.json", "payoff.md", "payoff.png", "ratings.png"):
-        shutil.copyfile(f"{args.log_dir}/{f}", OUT / f)
+        shutil.copyfile(f"{args.log_dir}/{f}", out_dir / f)
     summary = {"machine": machine(), "note": args.note, "generations": args.generations,
                "frames_per_generation": args.frames_per_generation, "league_wall_s": league_s,
                "selfplay_wall_s": plain_s, "threads": torch.get_num_threads(), "checks": out.checks, "cross": cross}
-    (OUT / "summary.json").write_text(json.dumps(summary, indent=1))
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     c = out.checks
     md = [f"`python benchmarks/league_tag.py --generations {args.generations} --frames-per-generation "
-          f"{args.frames_per_generation}` ({machine()}, torch threads {torch.get_num_threads()}). {args.note}",
+          f"{args.frames_per_generation} --seed {args.seed} --out {args.out}` ({machine()}, torch threads "
+          f"{torch.get_num_threads()}). {args.note}",
           f"League {league_s:.0f} s, plain self-play {plain_s:.0f} s.", "",
           "| final league adversaries vs | catches | first-generation adversaries' catches |", "|---|---:|---:|"]
     md += [f"| {k} | {v['final']:.2f} | {v['first']:.2f} |" for k, v in c["final_main_vs_earlier"].items()]
@@ -84,7 +86,7 @@ def main() -> None:
     md += [f"\nFinal prey caught less by every adversary than the first prey: **{c['final_prey_improves']}**", "",
            "| cross-play (200 episodes, seed 4242) | catches per episode |", "|---|---:|"]
     md += [f"| {k} | {v:.2f} |" for k, v in cross.items()]
-    (OUT / "summary.md").write_text("\n".join(md) + "\n")
+    (out_dir / "summary.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
 
 
