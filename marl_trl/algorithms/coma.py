@@ -190,7 +190,8 @@ class COMALoss(LossModule):
             loss_function
         self.clip_epsilon, self.normalize_advantage = clip_epsilon, bool(normalize_advantage)
         if advantage_value not in _ADVANTAGE_VALUES:
-            raise ValueError(f"advantage_value must be one of {_ADVANTAGE_VALUES}, got {advantage_value!r}.")
+            raise ValueError(f"advantage_value must be one of {_ADVANTAGE_VALUES} ('q': the critic's Q(s, u), the "
+                             f"paper's; 'td_lambda': the TD(lambda) return), got {advantage_value!r}.")
         self.advantage_value = advantage_value
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
