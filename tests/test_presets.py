@@ -45,8 +45,11 @@ def test_presets_reuse_the_recipes_the_benchmarks_read():
     ppo = [p for p in PRESETS if p.recipe == "ppo_fast"]
     recipe = RECIPES["ppo_fast"]
     assert ppo and all(p.settings.keys() >= recipe.keys() for p in ppo)
-    # a preset's own line wins over its recipe; the one recipe value a PPO preset overrides is the minibatch size
-    assert all({k for k in recipe if p.settings[k] != recipe[k]} <= {"minibatch_size"} for p in ppo)
+    # a preset's own line wins over its recipe; the recipe values a PPO preset overrides are the minibatch size and,
+    # for the CommNet preset (measured from a higher rate that decays to 0), the learning rate
+    overridden = {p.name: {k for k in recipe if p.settings[k] != recipe[k]} for p in ppo}
+    assert overridden.pop("mappo-navigation-commnet") == {"minibatch_size", "lr"}
+    assert all(keys <= {"minibatch_size"} for keys in overridden.values())
     mappo = get_preset("mappo-navigation-observe_agents")
     assert mappo.settings["minibatch_size"] == mappo.settings["frames_per_batch"] != recipe["minibatch_size"]
     assert get_preset("ippo-navigation-observe_agents").settings.items() >= recipe.items()
