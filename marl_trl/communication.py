@@ -6,7 +6,8 @@
   each receiver attends with its own query ``q_j``, ``a_ji = softmax_i(q_j . k_i / sqrt(d_k))``, and mixes
   ``c_j = sum_i a_ji v_i`` into its state, ``h_j <- h_j + act(H_k h_j + C_k c_j)``. The attention says who listens
   to whom. ``qk_norm=True`` scores with unit-length queries and keys times a learnt temperature (cosine attention,
-  "QK-norm"), so no sender's key can grow until it takes every receiver's attention.
+  "QK-norm"), so no sender's key can grow until it takes every receiver's attention. ``hear_self=False`` attends
+  over the *other* agents only (as CommNet's mean does), so a receiver's own state cannot take the message's place.
 
 The update is residual and its weights ``H_k``, ``C_k`` start at zero, so an untrained communicating agent computes
 exactly what the same network without messages would, and the messages' weight grows only as far as it helps. (The
@@ -117,7 +118,8 @@ class CommNet(nn.Module):
 
 class TarMAC(nn.Module):
     """TarMAC's targeted communication rounds over ``h [*B, n, d]``: signatures and messages from every sender,
-    soft attention by each receiver's query (over the agents it hears, itself included).
+    soft attention by each receiver's query over the agents it hears: itself included (``hear_self=True``), or the
+    others only; a receiver that hears no one gets a zero message.
 
     :meth:`forward` returns the new hidden states; :meth:`attention` the attention weights of every round,
     ``[rounds, *B, n(receiver), n(sender)]`` (rows sum to 1).
@@ -126,12 +128,15 @@ class TarMAC(nn.Module):
     >>> a = layer.attention(torch.randn(3, 2, 4))
     >>> a.shape, bool(torch.allclose(a.sum(-1), torch.ones(1, 3, 2)))
     (torch.Size([1, 3, 2, 2]), True)
+    >>> TarMAC(4, key_dim=2, hear_self=False).attention(torch.randn(1, 2, 4))[0, 0].tolist()  # two agents
+    [[0.0, 1.0], [1.0, 0.0]]
     """
 
     def __init__(self, dim: int, key_dim: int = 16, rounds: int = 1, *, qk_norm: bool = False,
-                 activation_class: type[nn.Module] = nn.Tanh, device=None) -> None:
+                 hear_self: bool = True, activation_class: type[nn.Module] = nn.Tanh, device=None) -> None:
         super().__init__()
         self.dim, self.key_dim, self.rounds, self.qk_norm = int(dim), int(key_dim), int(rounds), bool(qk_norm)
+        self.hear_self = bool(hear_self)
 
         def layers(d_out: int, bias: bool = True) -> nn.ModuleList:
             return nn.ModuleList(nn.Linear(dim, d_out, bias=bias, device=device) for _ in range(self.rounds))
@@ -154,13 +159,17 @@ class TarMAC(nn.Module):
 
     def _rounds(self, h: torch.Tensor, mask: torch.Tensor | None):
         _check(h, mask, "TarMAC")
-        if mask is not None:
-            mask = mask | torch.eye(h.shape[-2], dtype=torch.bool, device=h.device)  # an agent always hears itself
+        eye = torch.eye(h.shape[-2], dtype=torch.bool, device=h.device)
+        if self.hear_self:
+            hears = None if mask is None else mask | eye  # an agent always hears itself
+        else:
+            hears = ~eye if mask is None else mask & ~eye
         for k in range(self.rounds):
             scores = self._scores(k, h)  # [*B, n(receiver), n(sender)]
-            if mask is not None:
-                scores = scores.masked_fill(~mask, float("-inf"))
-            attention = scores.softmax(-1)
+            if hears is None:
+                attention = scores.softmax(-1)
+            else:  # a finite floor, so a receiver that hears no one gets zeros, not NaN
+                attention = scores.masked_fill(~hears, torch.finfo(scores.dtype).min).softmax(-1) * hears
             h = h + self.activation(self.own[k](h) + self.heard[k](attention @ self.value[k](h)))
             yield h, attention
 
@@ -174,7 +183,8 @@ class TarMAC(nn.Module):
         return torch.stack([a for _, a in self._rounds(h, mask)])
 
     def extra_repr(self) -> str:
-        return f"dim={self.dim}, key_dim={self.key_dim}, rounds={self.rounds}, qk_norm={self.qk_norm}"
+        return (f"dim={self.dim}, key_dim={self.key_dim}, rounds={self.rounds}, qk_norm={self.qk_norm}, "
+                f"hear_self={self.hear_self}")
 
 
 class CommAgentNet(nn.Module):
@@ -192,12 +202,14 @@ class CommAgentNet(nn.Module):
         rounds: communication rounds ``K``.
         key_dim: TarMAC's signature / query size.
         qk_norm: TarMAC only: cosine attention with a learnt temperature (see :class:`TarMAC`).
+        hear_self: TarMAC only: ``False`` attends over the other agents only (see :class:`TarMAC`).
         comm_range: when set, an agent hears only the agents within this distance; positions are read from the
             input, ``x[..., position_index : position_index + 2]`` (navigation: 0, the agent's own position).
     """
 
     def __init__(self, in_features: int, n_outputs: int, n_agents: int, *, comm: str = "tarmac", rounds: int = 1,
-                 key_dim: int = 16, qk_norm: bool = False, comm_range: float | None = None, position_index: int = 0,
+                 key_dim: int = 16, qk_norm: bool = False, hear_self: bool = True, comm_range: float | None = None,
+                 position_index: int = 0,
                  hidden_sizes: tuple[int, ...] = (64, 64), activation_class: type[nn.Module] = nn.Tanh,
                  agent_id: bool = True, share_params: bool = True, device=None) -> None:
         super().__init__()
@@ -216,8 +228,8 @@ class CommAgentNet(nn.Module):
                                      device=device)
         self.activation = activation_class()
         self.comm = (CommNet(width, rounds, activation_class=activation_class, device=device) if comm == "commnet"
-                     else TarMAC(width, key_dim, rounds, qk_norm=qk_norm, activation_class=activation_class,
-                                 device=device))
+                     else TarMAC(width, key_dim, rounds, qk_norm=qk_norm, hear_self=hear_self,
+                                 activation_class=activation_class, device=device))
         self.head = MultiAgentMLP(width, n_outputs, n_agents, centralized=False, share_params=share_params, depth=0,
                                   device=device)
 

@@ -159,20 +159,24 @@ class CommFields:
     comm_rounds: int = 1  # communication rounds per step
     comm_key_dim: int = 16  # TarMAC's signature / query size
     comm_qk_norm: bool = False  # TarMAC: cosine attention (unit queries and keys) with a learnt temperature
+    comm_hear_self: bool = True  # TarMAC: a receiver attends over itself too (False: over the other agents only)
     comm_range: float | None = None  # None: every agent hears every other; else only those within this distance
     comm_position: int = 0  # with comm_range: index of the x coordinate of the agent's position in its observation
 
     def check_comm(self) -> None:
         """``comm`` (one of :data:`COMM_CHOICES`), ``comm_rounds`` / ``comm_key_dim`` (ints >= 1),
-        ``comm_range`` (> 0 or None), ``comm_position`` (int >= 0), ``comm_qk_norm`` (TarMAC only); communication
-        needs feed-forward agents."""
+        ``comm_range`` (> 0 or None), ``comm_position`` (int >= 0), ``comm_qk_norm`` / ``comm_hear_self`` (TarMAC
+        only); communication needs feed-forward agents."""
         self.check_choice("comm", COMM_CHOICES)
         self.check_ints("comm_rounds", "comm_key_dim")
         self.check_ints("comm_position", minimum=0)
-        self.check_bools("comm_qk_norm")
+        self.check_bools("comm_qk_norm", "comm_hear_self")
         if self.comm_qk_norm and self.comm != "tarmac":
             raise self.bad("comm_qk_norm", f"False with comm={self.comm!r} (it normalises TarMAC's queries and keys); "
                                            f"set comm='tarmac' or comm_qk_norm=False")
+        if not self.comm_hear_self and self.comm != "tarmac":
+            raise self.bad("comm_hear_self", f"True with comm={self.comm!r} (it is whom TarMAC's attention covers; "
+                                             f"CommNet always averages the others); set comm='tarmac' or leave it True")
         self.check_number("comm_range", 0.0, low_open=True, none_ok=True)
         if self.comm is not None and getattr(self, "agent_net", "mlp") != "mlp":
             raise self.bad("comm", f"None with agent_net={self.agent_net!r} (the communication layers are built "

@@ -78,8 +78,30 @@ def test_tarmac_qk_norm_scores_are_cosines_times_a_learnt_temperature():
     assert layer.log_temperature.requires_grad and "qk_norm=True" in repr(layer)
 
 
-@pytest.mark.parametrize("layer", [CommNet(4), TarMAC(4, key_dim=2), TarMAC(4, key_dim=2, qk_norm=True)],
-                         ids=["commnet", "tarmac", "tarmac-qk_norm"])
+def test_tarmac_without_hearing_itself_attends_over_the_others_only():
+    torch.manual_seed(0)
+    layer = trained(TarMAC(6, key_dim=3, rounds=1, hear_self=False))
+    h = torch.randn(4, 2, 3, 6)
+    a = layer.attention(h)[0]
+    q, k = layer.query[0](h), layer.key[0](h)
+    scores = (q @ k.transpose(-1, -2) / 3 ** 0.5).masked_fill(torch.eye(3, dtype=torch.bool), float("-inf"))
+    torch.testing.assert_close(a, scores.softmax(-1))  # the diagonal is zero, each row sums to one over the others
+    expected = h + layer.activation(layer.own[0](h) + layer.heard[0](a @ layer.value[0](h)))
+    torch.testing.assert_close(layer(h), expected)
+    # agent 2 hears no one within range: a zero message, finite outputs and gradients
+    mask = torch.ones(3, 3, dtype=torch.bool)
+    mask[2] = False
+    x = h.clone().requires_grad_(True)
+    out = layer(x, mask.expand(4, 2, 3, 3))
+    torch.testing.assert_close(layer.attention(h, mask)[0][..., 2, :], torch.zeros(4, 2, 3))
+    torch.testing.assert_close(out[..., 2, :], h[..., 2, :] + layer.activation(layer.own[0](h[..., 2, :])))
+    out.sum().backward()
+    assert torch.isfinite(x.grad).all() and "hear_self=False" in repr(layer)
+
+
+@pytest.mark.parametrize("layer", [CommNet(4), TarMAC(4, key_dim=2), TarMAC(4, key_dim=2, qk_norm=True),
+                                   TarMAC(4, key_dim=2, hear_self=False)],
+                         ids=["commnet", "tarmac", "tarmac-qk_norm", "tarmac-others"])
 def test_comm_layers_are_permutation_equivariant_and_check_shapes(layer):
     layer = trained(layer)
     torch.manual_seed(1)
@@ -162,6 +184,8 @@ def test_every_talking_algorithm_builds_a_comm_net(algorithm):
     ({"comm": "commnet", "comm_position": -1}, "comm_position"),
     ({"comm": "commnet", "comm_qk_norm": True}, "comm_qk_norm"),
     ({"comm": "tarmac", "comm_qk_norm": 1}, "comm_qk_norm"),
+    ({"comm": "commnet", "comm_hear_self": False}, "comm_hear_self"),
+    ({"comm": "tarmac", "comm_hear_self": "no"}, "comm_hear_self"),
 ])
 def test_bad_comm_settings_are_refused(bad, match):
     env = envs.make_env("navigation", num_envs=2, seed=0)

@@ -201,6 +201,30 @@ def test_make_optimizer_follows_the_config():
     assert isinstance(make_optimizer(parts, dataclasses.replace(parts.config, optimizer="adam")), torch.optim.Adam)
 
 
+@pytest.mark.parametrize("optimizer", ["adam", "rmsprop"])
+def test_the_multi_tensor_optimiser_steps_to_the_same_bits_as_the_per_tensor_loop(optimizer):
+    """make_optimizer asks for foreach=True (faster on CPU); the parameters it reaches must equal, bit for bit,
+    those of PyTorch's default per-tensor loop on CPU, so earlier runs reproduce."""
+    env = nav()
+    parts = build("qmix", env, optimizer=optimizer, lr=1e-2, **TINY)
+    batch = collected_batch(parts, env)
+    twin = build("qmix", env, optimizer=optimizer, lr=1e-2, **TINY)
+    twin.loss.load_state_dict(parts.loss.state_dict())
+    start = {n: q.detach().clone() for n, q in parts.loss.named_parameters()}
+    cls = torch.optim.Adam if optimizer == "adam" else torch.optim.RMSprop
+    kwargs = {} if optimizer == "adam" else {"alpha": 0.99, "eps": 1e-5}
+    opts = [make_optimizer(parts), cls(list(twin.parameters()), lr=1e-2, foreach=False, **kwargs)]
+    assert opts[0].defaults["foreach"] is True
+    for _ in range(5):
+        for p, opt in zip((parts, twin), opts, strict=True):
+            opt.zero_grad()
+            sum_losses(p.loss(batch.clone())).backward()
+            opt.step()
+    ours = dict(parts.loss.named_parameters())
+    assert [n for n, q in twin.loss.named_parameters() if not torch.equal(ours[n], q)] == []
+    assert any(not torch.equal(ours[n], q) for n, q in start.items())  # the steps did move the parameters
+
+
 # ------------------------------------------------------------------------------------------------ registry and config
 class TwoGroupCore(BatchedCore):
     """A minimal two-group core: only its layout matters here."""

@@ -126,16 +126,17 @@ def make_optimizer(parts: AlgorithmParts, cfg: Any | None = None) -> torch.optim
     """The optimiser over every trainable parameter of ``parts.loss`` (``cfg`` defaults to ``parts.config``).
 
     ``cfg.optimizer`` ``"adam"`` gives ``Adam(lr)``; ``"rmsprop"`` gives ``RMSprop(lr, alpha=0.99, eps=1e-5)``, the
-    settings of pymarl's QMIX.
+    settings of pymarl's QMIX. Both use the multi-tensor (``foreach``) implementation, which PyTorch picks by itself
+    on CUDA only: on CPU it steps the same parameters to the same bits as the per-tensor loop, in fewer kernels.
     """
     cfg = parts.config if cfg is None else cfg
     params = list(parts.parameters())
     if not params:
         raise ValueError(f"algorithm {parts.name!r} has no trainable parameters to optimise.")
     if cfg.optimizer == "adam":
-        return torch.optim.Adam(params, lr=cfg.lr)
+        return torch.optim.Adam(params, lr=cfg.lr, foreach=True)
     if cfg.optimizer == "rmsprop":
-        return torch.optim.RMSprop(params, lr=cfg.lr, alpha=0.99, eps=1e-5)
+        return torch.optim.RMSprop(params, lr=cfg.lr, alpha=0.99, eps=1e-5, foreach=True)
     raise ValueError(f"unknown optimizer {cfg.optimizer!r}; valid ones are {list(OPTIMIZERS)}.")
 
 
@@ -271,7 +272,8 @@ def agent_net(cfg: Any, env: EnvBase, in_features: int, n_outputs: int, n_agents
         return AgentNet(in_features, n_outputs, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
                         hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
     return CommAgentNet(in_features, n_outputs, n_agents, comm=kind, rounds=cfg.comm_rounds,
-                        key_dim=cfg.comm_key_dim, qk_norm=cfg.comm_qk_norm, comm_range=cfg.comm_range,
+                        key_dim=cfg.comm_key_dim, qk_norm=cfg.comm_qk_norm,
+                        hear_self=cfg.comm_hear_self, comm_range=cfg.comm_range,
                         position_index=cfg.comm_position,
                         hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class,
                         agent_id=cfg.agent_id, share_params=cfg.share_params, device=env.device)
