@@ -3,6 +3,7 @@
     python benchmarks/communication.py --variants none tarmac-1 commnet-1 --seeds 0 1 2
     python benchmarks/communication.py --variants tarmac-2 commnet-2 --seeds 0
     python benchmarks/communication.py --picture            # the attention PNG of the last tarmac-1 seed-0 run
+    python benchmarks/communication.py --picture --policy results/policies/mappo-navigation-tarmac-seed0.pt
     python benchmarks/communication.py --table              # rewrite the table from the JSON
 
 With the default observation an agent sees its own position and the landmarks, never the other agents, so no
@@ -13,8 +14,9 @@ knowing where the others are heading. Messages can carry that. Every run is
 :func:`marl_trl.evaluation.heldout_evaluation` (2,000 unseen episodes, random and oracle on the same episodes).
 
 Runs are appended to ``benchmarks/results/communication.json`` one at a time; ``communication.md`` is the table.
-``--picture`` retrains nothing: it reruns the saved TarMAC policy (``results/communication_tarmac.pt``) on one
-held-out episode and draws, per step, who attends to whom (``results/communication_attention.png``).
+``--picture`` retrains nothing: it reruns a saved TarMAC policy (``--policy``; default
+``results/communication_tarmac.pt``, or one ``benchmarks/presets.py --save-policies`` kept) on one held-out
+episode and draws, per step, who attends to whom (``results/communication_attention.png``).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -75,15 +78,15 @@ def table(rows: list[dict], note: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
-def picture(episode_seed: int = marl_trl.evaluation.HELDOUT_SEED) -> None:
-    """Rerun the saved TarMAC policy on one held-out episode; draw the paths and the attention of every step."""
+def picture(policy_path=POLICY, episode_seed: int = marl_trl.evaluation.HELDOUT_SEED) -> None:
+    """Rerun a saved TarMAC policy on one held-out episode; draw the paths and the attention of every step."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    policy = torch.load(POLICY, weights_only=False)
+    policy = torch.load(policy_path, weights_only=False)
     net = next(m for m in policy.modules() if isinstance(m, CommAgentNet))
     env = marl_trl.make_env("navigation", num_envs=1, seed=episode_seed)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -99,7 +102,7 @@ def picture(episode_seed: int = marl_trl.evaluation.HELDOUT_SEED) -> None:
     for i in range(n):
         ax.plot(pos[:, i, 0], pos[:, i, 1], "-o", ms=2, color=colours[i], label=f"agent {i}")
     ax.scatter(landmarks[0, :, 0], landmarks[0, :, 1], marker="x", s=80, c="k", label="landmarks")
-    ax.set_title(f"one held-out episode (seed {episode_seed})")
+    ax.set_title(f"one held-out episode (seed {episode_seed})\n{Path(policy_path).name}", fontsize=9)
     ax.legend(fontsize=7)
     ax.set_aspect("equal")
     for j in range(n):
@@ -126,6 +129,7 @@ def main() -> None:
                     help="frames per PPO step (800: the table's runs; the mappo-navigation preset now uses 2400)")
     ap.add_argument("--table", action="store_true")
     ap.add_argument("--picture", action="store_true")
+    ap.add_argument("--policy", type=Path, default=POLICY, help="with --picture: the saved TarMAC policy to draw")
     ap.add_argument("--note", default=None, help="how the sweep ran (load), kept in the JSON")
     ap.add_argument("--out", default=NAME, help="results name (a sweep beside another writes its own file)")
     ap.add_argument("--merge", nargs="+", default=[], help="results names to merge into --out (with --table)")
@@ -133,7 +137,7 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.picture:
-        picture()
+        picture(args.policy if args.policy.is_absolute() else Path(__file__).resolve().parent / args.policy)
         return
     path = RESULTS / f"{args.out}.json"
     old = json.loads(path.read_text()) if path.exists() else {}

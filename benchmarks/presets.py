@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import torch
 from results_io import RESULTS, machine, save  # benchmarks/ is on sys.path
@@ -32,7 +33,7 @@ from marl_trl.stats import aggregate
 NAME = "presets"
 
 
-def run_one(preset_name: str, seed: int) -> dict:
+def run_one(preset_name: str, seed: int, policy_dir: Path | None = None) -> dict:
     p = get_preset(preset_name)
     start = time.perf_counter()
     # a preset with `when` applies to runs that set those fields: pass them, as a user would
@@ -41,6 +42,9 @@ def run_one(preset_name: str, seed: int) -> dict:
     wall = time.perf_counter() - start
     if result.preset != p.name:
         raise RuntimeError(f"train picked preset {result.preset!r}, expected {p.name!r}")
+    if policy_dir is not None:  # the greedy policy, whole (torch.load(path, weights_only=False) gives it back)
+        policy_dir.mkdir(parents=True, exist_ok=True)
+        torch.save(result.policy, policy_dir / f"{p.name}-seed{seed}.pt")
     return {"preset": p.name, "seed": seed, "frames": result.history[-1]["frames"], "wall_s": wall,
             "threads": torch.get_num_threads(), **{f"heldout_{k}": v for k, v in result.heldout.items()}}
 
@@ -87,6 +91,8 @@ def main() -> None:
     ap.add_argument("--out", default=NAME, help="results name (two sweeps side by side write separate files)")
     ap.add_argument("--merge", nargs="+", default=[], help="results names to merge into --out (with --table)")
     ap.add_argument("--note", default=None, help="how the sweep ran (load, processes side by side), kept in the JSON")
+    ap.add_argument("--save-policies", action="store_true",
+                    help="keep each run's greedy policy as results/policies/<preset>-seed<s>.pt")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -102,7 +108,7 @@ def main() -> None:
         get_preset(name)
         for seed in args.seeds:
             rows = [r for r in rows if (r["preset"], r["seed"]) != (name, seed)]
-            row = run_one(name, seed)
+            row = run_one(name, seed, RESULTS / "policies" if args.save_policies else None)
             rows.append(row)
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
             save(args.out, {"machine": machine(), "note": note, "rows": rows}, table(rows, note))
