@@ -133,15 +133,17 @@ def set_learning_rate(run: RunState, frames: int, total_frames: int) -> float:
 
 
 def update(run: RunState, processed: TensorDictBase, device) -> dict[str, float]:
-    """Off-policy: store the batch, take ``updates_per_batch`` steps on replay samples. On-policy: ``num_epochs``
-    passes of shuffled minibatches of ``minibatch_size`` over the batch just collected."""
+    """Off-policy: store the batch, take ``updates_per_batch`` steps on replay samples (``warmup_updates_per_batch``
+    for the batches within a config's first ``warmup_frames`` frames). On-policy: ``num_epochs`` passes of shuffled
+    minibatches of ``minibatch_size`` over the batch just collected."""
     totals: dict[str, float] = {}
     cfg, length = run.config, run.parts.seq_len
     # transitions, or the sequences [N, seq_len] of recurrent agents (their losses unroll the time dimension)
     data = (processed.reshape(-1, length) if length else processed.reshape(-1)).to(device)
     if run.buffer is not None:
         run.buffer.extend(data)
-        for _ in range(cfg.updates_per_batch):
+        warm = run.frames <= getattr(cfg, "warmup_frames", 0)  # run.frames counts this batch already
+        for _ in range(cfg.warmup_updates_per_batch if warm else cfg.updates_per_batch):
             _gradient_step(run, run.buffer.sample(), totals)
     else:
         n = data.shape[0]

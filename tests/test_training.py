@@ -300,3 +300,20 @@ def test_lr_end_decays_the_learning_rate_linearly_and_resumes_on_the_same_schedu
 def test_lr_end_must_be_a_finite_non_negative_number(bad):
     with pytest.raises(ValueError, match="lr_end"):
         marl_trl.default_config("qmix", lr_end=bad)
+
+
+def test_warm_up_batches_get_their_own_number_of_updates(monkeypatch):
+    """The batches within the first ``warmup_frames`` frames take ``warmup_updates_per_batch`` gradient steps, the
+    later ones ``updates_per_batch``; bad warm-up settings are refused before training."""
+    import marl_trl.updates as updates
+
+    steps, real = [], updates._gradient_step
+    monkeypatch.setattr(updates, "_gradient_step", lambda run, sample, totals: (steps.append(run.frames),
+                                                                                 real(run, sample, totals)))
+    marl_trl.train("vdn", env="navigation", seed=0, logger=None, preset=None,
+                   **tiny("vdn", total_frames=400, warmup_frames=200, warmup_updates_per_batch=5))
+    assert [steps.count(f) for f in (100, 200, 300, 400)] == [5, 5, 2, 2]
+    with pytest.raises(ValueError, match="warmup_updates_per_batch"):
+        marl_trl.default_config("qmix", warmup_frames=1_000)
+    with pytest.raises(ValueError, match="warmup_frames"):
+        marl_trl.default_config("qmix", warmup_frames=-1, warmup_updates_per_batch=4)

@@ -86,6 +86,10 @@ class ValueConfig(ConfigBase, RecurrentFields, CommFields):
     buffer_size: int = 100_000  # replay buffer capacity in transitions (oldest dropped first)
     frames_per_batch: int = 1_000  # env frames collected between rounds of updates
     updates_per_batch: int = 50  # gradient updates after each collected batch
+    # a denser start: the batches collected within the first warmup_frames frames get warmup_updates_per_batch
+    # updates each instead (0: no warm-up), so the greedy policy of the first evaluations has had more updates
+    warmup_frames: int = 0
+    warmup_updates_per_batch: int = 0
     eps_init: float = 1.0  # epsilon-greedy: initial probability of a uniformly random action (per agent)
     eps_end: float = 0.05  # epsilon after annealing
     eps_anneal_frames: int = 50_000  # frames over which epsilon goes linearly from eps_init to eps_end
@@ -128,6 +132,10 @@ class ValueConfig(ConfigBase, RecurrentFields, CommFields):
                         "mixing_embed_dim", "n_steps")
         self.check_not_above("batch_size", "buffer_size", "a sample cannot exceed the buffer")
         self.check_not_above("eps_end", "eps_init", "epsilon anneals downwards")
+        self.check_ints("warmup_frames", "warmup_updates_per_batch", minimum=0)
+        if self.warmup_frames and not self.warmup_updates_per_batch:
+            raise self.bad("warmup_updates_per_batch", f"an int >= 1 with warmup_frames={self.warmup_frames} (the "
+                                                       f"updates of each warm-up batch); or set warmup_frames=0")
         tu = self.target_update
         if isinstance(tu, bool) or not (isinstance(tu, int) and tu >= 1 or isinstance(tu, float) and 0.0 < tu < 1.0):
             raise self.bad("target_update", "a float in (0, 1) (soft update tau) or an int >= 1 (hard update period)")
