@@ -16,7 +16,8 @@ knowing where the others are heading. Messages can carry that. Every run is
 Runs are appended to ``benchmarks/results/communication.json`` one at a time; ``communication.md`` is the table.
 ``--picture`` retrains nothing: it reruns a saved TarMAC policy (``--policy``; default
 ``results/communication_tarmac.pt``, or one ``benchmarks/presets.py --save-policies`` kept) on one held-out
-episode and draws, per step, who attends to whom (``results/communication_attention.png``).
+episode and draws, per step, who attends to whom (``results/communication_attention.png``; another policy's
+picture is ``results/communication_attention_<policy file stem>.png``).
 """
 
 from __future__ import annotations
@@ -114,7 +115,9 @@ def picture(policy_path=POLICY, episode_seed: int = marl_trl.evaluation.HELDOUT_
         ax.set_title(f"agent {j} listens to (attention, round 1)")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    out = RESULTS / "communication_attention.png"
+    # the default policy's picture keeps its name; another policy's is named after it
+    out = RESULTS / ("communication_attention.png" if Path(policy_path) == POLICY
+                     else f"communication_attention_{Path(policy_path).stem}.png")
     fig.savefig(out, dpi=90)
     print(f"wrote {out}; mean attention receiver x sender:\n{attn.mean(0).round(3)}")
 
