@@ -46,10 +46,10 @@ def test_presets_reuse_the_recipes_the_benchmarks_read():
     recipe = RECIPES["ppo_fast"]
     assert ppo and all(p.settings.keys() >= recipe.keys() for p in ppo)
     # a preset's own line wins over its recipe; the recipe values a PPO preset overrides are the minibatch size and,
-    # for the CommNet preset (measured from a higher rate that decays to 0), the learning rate, for the TarMAC one
-    # (measured from 240 envs) the number of envs
+    # for the two communication presets (measured from 240 envs) the number of envs, and for the CommNet one
+    # (measured from a higher rate that decays to 0) the learning rate
     overridden = {p.name: {k for k in recipe if p.settings[k] != recipe[k]} for p in ppo}
-    assert overridden.pop("mappo-navigation-commnet") == {"minibatch_size", "lr"}
+    assert overridden.pop("mappo-navigation-commnet") == {"minibatch_size", "lr", "num_envs"}
     assert overridden.pop("mappo-navigation-tarmac") == {"minibatch_size", "num_envs"}
     assert all(keys <= {"minibatch_size"} for keys in overridden.values())
     mappo = get_preset("mappo-navigation-observe_agents")
