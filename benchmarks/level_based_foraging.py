@@ -16,7 +16,9 @@ the generic defaults (no preset exists for LBF) except the budget and, so that e
 kept as the row's ``curve``) try other recipes, each row labelled with ``--label``. QMIX's mixer reads the joint
 observations (LBF has no global state). The final evaluation is greedy, on the held-out seed, over
 ``--eval-episodes`` episodes. The reported figure is the *team* return (the sum over agents; 1.0 = all food
-collected), mean over seeds.
+collected), mean over seeds; beside it the same final policy with its actions sampled
+(``marl_trl.evaluate(..., exploration="random")``, the same eval env and seed), since a greedy LBF policy can freeze
+into a loop that sampling escapes (the value family's Q-policies stay greedy).
 
 Throughput: random actions through ``EnvBase.rollout`` of ``SerialEnv(8, LBForagingEnv)`` and of our navigation and
 simple_spread with 8 and 1,024 rows, interleaved in one run.
@@ -64,6 +66,11 @@ def run_one(algorithm: str, task: str, seed: int, frames: int, eval_episodes: in
                                 eval_episodes=eval_episodes, eval_every=eval_every or frames, progress=False,
                                 logger=None, **overrides)
     wall = time.perf_counter() - start
+    # the final policy again on the same eval env, its actions sampled as in training (greedy LBF policies can
+    # freeze into a loop that a sampled one escapes; a Q-policy stays greedy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sampled = marl_trl.evaluate(result.policy, eval_env, episodes=eval_episodes, seed=123, exploration="random")
     for e in (env, eval_env):  # the collector closes the env it ran on
         if not e.is_closed:
             e.close()
@@ -72,6 +79,7 @@ def run_one(algorithm: str, task: str, seed: int, frames: int, eval_episodes: in
     return {"algorithm": algorithm, "task": task, "seed": seed, "frames": result.history[-1]["frames"],
             "label": label, "config": overrides, "workers": workers, "curve": curve, "machine": machine(),
             "wall_s": wall, "team_return": result.eval_return * n_agents, "team_return_std": result.eval_std * n_agents,
+            "team_return_sampled": sampled["mean"] * n_agents,
             "last_train_team_return": train_returns[-1] * n_agents if train_returns else None,
             "eval_episodes": eval_episodes, "threads": torch.get_num_threads()}
 
@@ -101,9 +109,11 @@ def throughput(steps: int = 200, rounds: int = 3) -> list[dict]:
 
 def table(rows: list[dict], speed: list[dict], frames_note: str, speed_machine: str | None = None) -> str:
     out = ["Greedy team return (sum over agents, 1.0 = all food collected) on held-out episodes, mean ± std over "
-           "seeds; how each recipe's rows were made is below the table.", ""]
-    out += ["| task | recipe | algorithm | seeds | frames | team return | per seed | wall s per run (mean / max) |",
-            "|---|---|---|---:|---:|---:|---|---:|"]
+           "seeds; *sampled actions*: the same final policies on the same eval env with their actions sampled "
+           "(`marl_trl.evaluate(..., exploration=\"random\")`; the value family's Q-policies stay greedy), mean "
+           "over the seeds that measured it (how many); how each recipe's rows were made is below the table.", ""]
+    out += ["| task | recipe | algorithm | seeds | frames | team return | per seed | sampled actions | "
+            "wall s per run (mean / max) |", "|---|---|---|---:|---:|---:|---|---:|---:|"]
     labels = list(dict.fromkeys(r.get("label", "defaults") for r in rows))
     for task in TASKS:
         for label in labels:
@@ -115,8 +125,10 @@ def table(rows: list[dict], speed: list[dict], frames_note: str, speed_machine: 
                 v = [r["team_return"] for r in rs]
                 w = [r["wall_s"] for r in rs]
                 sd = statistics.stdev(v) if len(v) > 1 else 0.0
+                sv = [r["team_return_sampled"] for r in rs if "team_return_sampled" in r]
+                sampled = f"{statistics.mean(sv):.3f} ({len(sv)})" if sv else "—"
                 out.append(f"| {task} | {label} | {algo} | {len(rs)} | {rs[0]['frames']:,} | "
-                           f"{statistics.mean(v):.3f} ± {sd:.3f} | {', '.join(f'{x:.2f}' for x in v)} | "
+                           f"{statistics.mean(v):.3f} ± {sd:.3f} | {', '.join(f'{x:.2f}' for x in v)} | {sampled} | "
                            f"{statistics.mean(w):.0f} / {max(w):.0f} |")
     for label in labels:
         rs = [r for r in rows if r.get("label", "defaults") == label]

@@ -69,6 +69,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("checkpoint")
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed", type=int, default=123)
+    e.add_argument("--exploration", default="deterministic",
+                   help="deterministic (default): the greedy policy; random: a stochastic actor samples its actions "
+                        "(also mode, mean, median: TorchRL's ExplorationType)")
 
     lg = sub.add_parser("league", help="league self-play on a two-group env (PFSP opponents, main exploiters)")
     lg.add_argument("--env", default="simple_tag")
@@ -140,7 +143,8 @@ def _run(args: argparse.Namespace) -> int:
                   f"  measured by: {p['result'].get('command', '-')}")
         return 0
     if args.command == "eval":
-        out = marl_trl.evaluate(args.checkpoint, episodes=args.episodes, seed=args.seed)
+        out = marl_trl.evaluate(args.checkpoint, episodes=args.episodes, seed=args.seed,
+                                exploration=args.exploration)
         print(json.dumps(out, indent=2))
         return 0
     if args.command == "league":

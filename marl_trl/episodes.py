@@ -16,7 +16,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["RunningReturns", "episode_returns", "normalized", "reward_groups", "summarize"]
+__all__ = ["EXPLORATIONS", "RunningReturns", "episode_returns", "exploration_type", "normalized", "reward_groups",
+           "summarize"]
 
 
 def reward_groups(env: EnvBase) -> dict[str, tuple]:
@@ -63,22 +64,45 @@ class RunningReturns:
         return out
 
 
+#: how an evaluated policy picks its actions: TorchRL's ``ExplorationType`` names in lower case. ``"deterministic"``
+#: (the default everywhere) is the greedy policy: a Q-policy's argmax, a stochastic actor's mode (a continuous one's
+#: tanh of the loc); ``"random"`` samples a stochastic actor (MAPPO/IPPO/COMA/MASAC) as it was trained; a Q-policy
+#: without its ε-greedy module stays greedy under every type.
+EXPLORATIONS = ("deterministic", "random", "mode", "mean", "median")
+
+
+def exploration_type(name: str) -> ExplorationType:
+    """The ``ExplorationType`` an evaluation named ``name`` runs under (one of :data:`EXPLORATIONS`).
+
+    >>> exploration_type("random").name
+    'RANDOM'
+    """
+    if not isinstance(name, str) or name not in EXPLORATIONS:
+        raise ValueError(f"exploration must be one of {list(EXPLORATIONS)}, got {name!r}: 'deterministic' evaluates "
+                         f"the greedy policy, 'random' samples a stochastic actor.")
+    return ExplorationType[name.upper()]
+
+
 @torch.no_grad()
 def episode_returns(env: EnvBase, policy: TensorDictModuleBase | None, episodes: int, seed: int | None = None,
-                    max_steps: int = 100_000, one_per_row: bool = False) -> dict[str, torch.Tensor]:
+                    max_steps: int = 100_000, one_per_row: bool = False,
+                    exploration: str = "deterministic") -> dict[str, torch.Tensor]:
     """Run ``policy`` (random actions when ``None``) until ``episodes`` episodes have ended; return their returns.
 
     All batch rows run at once; each row contributes the episodes it finishes, first ones first, until ``episodes``
     are collected. With ``one_per_row`` every row contributes exactly its first episode (``episodes`` must equal the
     number of rows), in row order: two policies run on the same seeded env then face the same initial states, row
-    by row, whenever episodes end — a paired comparison. Exploration is off (``ExplorationType.DETERMINISTIC``), so
-    greedy policies act greedily.
+    by row, whenever episodes end — a paired comparison. Exploration is off by default
+    (``exploration="deterministic"``: ``ExplorationType.DETERMINISTIC``), so greedy policies act greedily;
+    ``"random"`` samples a stochastic actor (:data:`EXPLORATIONS`) from torch's generator seeded with ``seed`` (forked:
+    the caller's torch stream does not move), so a sampled evaluation is reproducible too.
 
     Returns:
         ``{group: float tensor [episodes]}`` of per-episode returns (group-mean reward summed over the episode).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}.")
+    mode = exploration_type(exploration)
     if seed is not None:
         env.set_seed(seed)
     tracker = RunningReturns(env)
@@ -87,7 +111,12 @@ def episode_returns(env: EnvBase, policy: TensorDictModuleBase | None, episodes:
     finished: dict[str, list[float]] = {g: [] for g in tracker.groups}
     firsts = {g: torch.full((tracker.rows,), float("nan")) for g in tracker.groups}
     seen = torch.zeros(tracker.rows, dtype=torch.bool)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
+    # a sampled evaluation draws its actions from torch's generator seeded with ``seed``, forked so the caller's
+    # stream is left where it was: the same call gives the same episodes (a greedy one draws nothing)
+    sampled = mode is not ExplorationType.DETERMINISTIC and seed is not None
+    with torch.random.fork_rng(devices=[], enabled=sampled), set_exploration_type(mode):
+        if sampled:
+            torch.manual_seed(seed)
         td = env.reset()
         for _ in range(max_steps):
             td = policy(td) if policy is not None else env.rand_action(td)

@@ -23,7 +23,7 @@ from . import baselines
 from .algorithms.registry import policy_from_checkpoint
 from .checkpoint import load_checkpoint
 from .environments import cap_episodes, innermost, make_env
-from .episodes import episode_returns, normalized, reward_groups, summarize
+from .episodes import episode_returns, exploration_type, normalized, reward_groups, summarize
 from .recurrent import recurrent_env
 
 __all__ = ["HELDOUT_EPISODES", "HELDOUT_SEED", "episode_returns", "evaluate", "evaluate_policy", "heldout_evaluation",
@@ -36,22 +36,25 @@ HELDOUT_EPISODES = 2000
 
 
 def evaluate_policy(policy: TensorDictModuleBase, env: EnvBase, episodes: int, seed: int,
-                    one_per_row: bool = False) -> dict:
-    """:func:`summarize` of ``episodes`` greedy episodes of ``policy`` on ``env`` (seeded with ``seed``); a recurrent
-    policy's hidden state is carried and reset by :func:`marl_trl.recurrent.recurrent_env`. A policy on another
-    device than the (numpy, CPU) env is evaluated as a CPU copy."""
+                    one_per_row: bool = False, exploration: str = "deterministic") -> dict:
+    """:func:`summarize` of ``episodes`` greedy episodes of ``policy`` on ``env`` (seeded with ``seed``; sampled ones
+    with ``exploration="random"``: :data:`marl_trl.episodes.EXPLORATIONS`); a recurrent policy's hidden state is
+    carried and reset by :func:`marl_trl.recurrent.recurrent_env`. A policy on another device than the (numpy, CPU)
+    env is evaluated as a CPU copy."""
     if any(p.device.type != "cpu" for p in policy.parameters()):
         policy = copy.deepcopy(policy).to("cpu")
     env = recurrent_env(env, policy)
-    return summarize(episode_returns(env, policy, episodes, seed=seed, one_per_row=one_per_row))
+    return summarize(episode_returns(env, policy, episodes, seed=seed, one_per_row=one_per_row,
+                                     exploration=exploration))
 
 
 def heldout_evaluation(policy: TensorDictModuleBase, env_name: str, env_kwargs: dict | None = None,
                        episodes: int = HELDOUT_EPISODES, seed: int = HELDOUT_SEED,
-                       max_episode_steps: int | None = None) -> dict:
-    """The greedy return of ``policy`` on ``episodes`` episodes of the registered env ``env_name`` (the first
-    episode of every row of a ``num_envs=episodes`` env seeded ``seed``) and, where the env has an oracle, the
-    random and oracle returns on the same episodes and the paired normalized score.
+                       max_episode_steps: int | None = None, exploration: str = "deterministic") -> dict:
+    """The greedy return of ``policy`` (sampled with ``exploration="random"``) on ``episodes`` episodes of the
+    registered env ``env_name`` (the first episode of every row of a ``num_envs=episodes`` env seeded ``seed``) and,
+    where the env has an oracle, the random and oracle returns on the same episodes and the paired normalized
+    score.
 
     Returns:
         :func:`summarize`'s dict plus ``seed``, ``normalized_score`` (``None`` without an oracle) and, with an
@@ -65,8 +68,8 @@ def heldout_evaluation(policy: TensorDictModuleBase, env_name: str, env_kwargs: 
     """
     env_kwargs = dict(env_kwargs or {})
     env = cap_episodes(make_env(env_name, num_envs=episodes, seed=seed, **env_kwargs), max_episode_steps, warn=False)
-    out = evaluate_policy(policy, env, episodes, seed, one_per_row=True)
-    out["seed"], out["normalized_score"] = seed, None
+    out = evaluate_policy(policy, env, episodes, seed, one_per_row=True, exploration=exploration)
+    out["seed"], out["normalized_score"], out["exploration"] = seed, None, exploration
     if env_name in baselines.ORACLE_ENVS and max_episode_steps is None:
         base = baselines.baseline_returns(env_name, episodes, seed, **env_kwargs)
         out["random"], out["oracle"] = base["random"], base["oracle"]
@@ -76,7 +79,7 @@ def heldout_evaluation(policy: TensorDictModuleBase, env_name: str, env_kwargs: 
 
 def evaluate(policy_or_checkpoint: TensorDictModuleBase | str | os.PathLike, env: str | EnvBase | None = None,
              episodes: int = 100, seed: int = 123, env_kwargs: dict | None = None,
-             max_episode_steps: int | None = None) -> dict:
+             max_episode_steps: int | None = None, exploration: str = "deterministic") -> dict:
     """Mean and std of the greedy policy's episode return over ``episodes`` episodes (run at once).
 
     Args:
@@ -89,12 +92,15 @@ def evaluate(policy_or_checkpoint: TensorDictModuleBase | str | os.PathLike, env
         env_kwargs: arguments of a registered env.
         max_episode_steps: the longest episode (``marl_trl.cap_episodes``): default the env's own limit, else 1,000
             steps with a warning.
+        exploration: ``"deterministic"`` (default: the greedy policy) or ``"random"`` (a stochastic actor samples
+            its actions as in training; a greedy Q-policy stays greedy): :data:`marl_trl.episodes.EXPLORATIONS`.
 
     Returns:
-        ``{"mean", "std", "episodes", "normalized_score", "mean/<group>", "std/<group>"}``, and for a registered
-        env ``seed`` and, with an oracle, the paired ``random``/``oracle`` returns.
+        ``{"mean", "std", "episodes", "normalized_score", "exploration", "mean/<group>", "std/<group>"}``, and for
+        a registered env ``seed`` and, with an oracle, the paired ``random``/``oracle`` returns.
     """
     env_kwargs = dict(env_kwargs or {})
+    exploration_type(exploration)  # refused before any env or checkpoint is built
     if isinstance(policy_or_checkpoint, (str, os.PathLike)):
         ckpt = load_checkpoint(policy_or_checkpoint)
         if ckpt["env_name"] is not None and (env is None or env == ckpt["env_name"]):
@@ -107,11 +113,11 @@ def evaluate(policy_or_checkpoint: TensorDictModuleBase | str | os.PathLike, env
     if env is None:
         env = "navigation"
     if isinstance(env, str):  # paired with the baselines on the same episodes
-        return heldout_evaluation(policy, env, env_kwargs, episodes, seed, max_episode_steps)
+        return heldout_evaluation(policy, env, env_kwargs, episodes, seed, max_episode_steps, exploration)
     if env_kwargs:
         raise ValueError("env_kwargs only apply to a registered env name; configure an EnvBase before passing it.")
     inner = innermost(env)
     env_name = None if isinstance(inner, BatchedEnvBase) else getattr(getattr(inner, "core", None), "name", None)
-    out = evaluate_policy(policy, cap_episodes(env, max_episode_steps), episodes, seed)
-    out["normalized_score"] = baselines.normalized_score(env_name, out["mean"])
+    out = evaluate_policy(policy, cap_episodes(env, max_episode_steps), episodes, seed, exploration=exploration)
+    out["normalized_score"], out["exploration"] = baselines.normalized_score(env_name, out["mean"]), exploration
     return out

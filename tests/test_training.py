@@ -171,6 +171,29 @@ def test_evaluate_policy_and_checkpoint_agree(tmp_path):
     assert by_path["episodes"] == 30 and by_path["normalized_score"] is not None
 
 
+def test_evaluate_samples_a_stochastic_actor_with_exploration_random():
+    """``exploration="random"`` samples MAPPO's actor (other episodes than its greedy mode), reproducibly from the
+    evaluation seed and without moving the caller's torch stream; a greedy Q-policy stays greedy; a bad name is
+    refused before anything runs."""
+    ppo = marl_trl.train("mappo", env="navigation", **tiny("mappo"))
+    greedy = marl_trl.evaluate(ppo.policy, env="navigation", episodes=40, seed=5)
+    torch.manual_seed(11)
+    sampled = marl_trl.evaluate(ppo.policy, env="navigation", episodes=40, seed=5, exploration="random")
+    after = torch.rand(1)
+    torch.manual_seed(11)
+    assert torch.equal(after, torch.rand(1)), "a sampled evaluation must not move the caller's torch stream"
+    again = marl_trl.evaluate(ppo.policy, env="navigation", episodes=40, seed=5, exploration="random")
+    other = marl_trl.evaluate(ppo.policy, env="navigation", episodes=40, seed=6, exploration="random")
+    assert sampled["exploration"] == "random" and greedy["exploration"] == "deterministic"
+    assert sampled["mean"] == again["mean"] and sampled["mean"] != greedy["mean"]
+    assert other["mean"] != sampled["mean"]
+    q = marl_trl.train("vdn", env="navigation", **TINY)
+    assert (marl_trl.evaluate(q.policy, env="navigation", episodes=40, seed=5, exploration="random")["mean"]
+            == marl_trl.evaluate(q.policy, env="navigation", episodes=40, seed=5)["mean"])
+    with pytest.raises(ValueError, match=r"exploration must be one of \['deterministic', 'random'"):
+        marl_trl.evaluate("no-such-checkpoint.pt", exploration="greedy")
+
+
 def run_cli(*args, **kw):
     return subprocess.run([sys.executable, "-m", "marl_trl", *args], capture_output=True, text=True, cwd=ROOT,
                           timeout=300, **kw)
@@ -183,6 +206,7 @@ def run_cli(*args, **kw):
     (["eval", "CORRUPT"], "is truncated or corrupt"),
     (["train", "vdn", "--collector", "multisync", "--num-workers", "0"], "num_workers must be an int >= 1, got 0"),
     (["train", "vdn", "--collector", "single", "--num-workers", "2"], "num_workers=2 needs collector="),
+    (["eval", "CORRUPT", "--exploration", "greedy"], "exploration must be one of ['deterministic', 'random'"),
 ])
 def test_cli_answers_a_mistake_with_one_line_and_exit_2(tmp_path, capsys, argv, message):
     from marl_trl.cli import main
