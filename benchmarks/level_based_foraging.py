@@ -164,10 +164,12 @@ def main() -> None:
     ap.add_argument("--skip-throughput", action="store_true", help="keep the stored throughput table")
     ap.add_argument("--note", default=None, help="how the runs ran (load beside them), kept with each row")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    ap.add_argument("--out", default=NAME, help="results file name under benchmarks/results (default: %(default)s; "
+                                                "runs side by side need one each, merged afterwards)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    path = RESULTS / f"{NAME}.json"
+    path = RESULTS / f"{args.out}.json"
     old = json.loads(path.read_text()) if path.exists() else {}
     rows, speed = old.get("rows", []), old.get("throughput", [])
     for r in rows:  # rows from before rows recorded their machine ran on the file's machine
@@ -177,7 +179,8 @@ def main() -> None:
 
     def store() -> str:
         text = table(rows, speed, note, speed_machine)
-        save(NAME, {"machine": machine(), "rows": rows, "throughput": speed, "throughput_machine": speed_machine}, text)
+        save(args.out, {"machine": machine(), "rows": rows, "throughput": speed, "throughput_machine": speed_machine},
+             text)
         return text
 
     if not args.throughput_only:
