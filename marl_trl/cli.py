@@ -64,6 +64,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--num-workers", type=int, default=None, help="collector workers (multi-worker backends)")
     t.add_argument("--ray-address", default=None, help="Ray cluster address (default: a local instance)")
     t.add_argument("--device", default=None, help="learner device, e.g. cuda (default: cpu)")
+    t.add_argument("--eval-exploration", default="deterministic",
+                   help="how evaluations pick actions: deterministic (greedy, default) or random (sampled)")
 
     e = sub.add_parser("eval", help="evaluate a checkpoint's greedy policy")
     e.add_argument("checkpoint")
@@ -169,7 +171,8 @@ def _run(args: argparse.Namespace) -> int:
                             logger=None if args.logger == "none" else args.logger,
                             progress=not args.no_progress, resume=args.resume, collector=args.collector,
                             num_workers=args.num_workers, ray_address=args.ray_address, device=args.device,
-                            preset=None if args.preset.lower() == "none" else args.preset, **dict(args.set))
+                            preset=None if args.preset.lower() == "none" else args.preset,
+                            eval_exploration=args.eval_exploration, **dict(args.set))
     print(json.dumps({"eval_return": result.eval_return, "eval_std": result.eval_std,
                       "normalized_score": result.normalized_score, "preset": result.preset,
                       "heldout": result.heldout, "checkpoint": result.checkpoint,

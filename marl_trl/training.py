@@ -35,17 +35,13 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from . import baselines
-from .algorithms import (
-    AlgorithmParts,
-    build,
-    make_optimizer,
-)
+from .algorithms import AlgorithmParts, build, make_optimizer
 from .algorithms.groups import PlanEntry
 from .algorithms.parts import advance_schedule
 from .checkpoint import RunState
 from .collection import WorkerReturns, check_backend, run_collection
 from .environments import cap_episodes, episode_limit, make_env
-from .episodes import normalized
+from .episodes import exploration_type, normalized
 from .evaluation import HELDOUT_EPISODES, HELDOUT_SEED, evaluate_policy, heldout_evaluation
 from .reporting import log_scalars, make_logger, plot_learning_curve, quiet_torchrl
 from .runsettings import check_count, resolve_env, resolve_run
@@ -128,6 +124,7 @@ class _Loop:
     preset: Any = None
     heldout_episodes: int = HELDOUT_EPISODES
     heldout_seed: int = HELDOUT_SEED
+    exploration: str = "deterministic"  # how the evaluations pick actions (marl_trl.episodes.EXPLORATIONS)
 
     def say(self, message: str) -> None:
         """One line for the user: above the progress bar, else to the log."""
@@ -156,7 +153,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
           collector: str = "single", num_workers: int | None = None, ray_address: str | None = None,
           callback: Callable[[dict, RunState], None] | None = None, max_episode_steps: int | None = None,
           preset: str | None = "auto", heldout_episodes: int = HELDOUT_EPISODES, heldout_seed: int = HELDOUT_SEED,
-          **overrides) -> TrainResult:
+          eval_exploration: str = "deterministic", **overrides) -> TrainResult:
     """Train ``algorithm`` on ``env`` and return the greedy policy, its evaluation and the run's history.
 
     Args:
@@ -206,6 +203,8 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
         heldout_episodes: episodes of the final, held-out evaluation of a registered env
             (:func:`marl_trl.evaluation.heldout_evaluation`: one per row, baselines on the same episodes).
         heldout_seed: their seed; neither ``seed`` nor ``eval_seed`` may equal it.
+        eval_exploration: how the evaluations pick actions: ``"deterministic"`` (default: greedy) or ``"random"``
+            (a stochastic actor samples; a Q-policy stays greedy): :data:`marl_trl.episodes.EXPLORATIONS`.
         **overrides: fields of the algorithm's config (``marl_trl.default_config(algorithm)`` lists them).
 
     Raises:
@@ -220,6 +219,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
                                                                      r.total_frames, r.max_episode_steps)
     for arg, value in (("eval_episodes", eval_episodes), ("heldout_episodes", heldout_episodes)):
         check_count(arg, value)
+    exploration_type(eval_exploration)
     if heldout_seed in (seed, eval_seed):
         raise ValueError(f"heldout_seed {heldout_seed} must differ from the training seed ({seed}) and eval_seed "
                          f"({eval_seed}): the held-out episodes are ones the run never saw.")
@@ -246,7 +246,8 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
         run.restore(r.checkpoint, resume)
     loop = _make_loop(run, total_frames, r.log_dir, logger, callback, learner_device, eval_env, eval_episodes,
                       eval_seed, eval_every, checkpoint_every, progress)
-    loop.preset, loop.heldout_episodes, loop.heldout_seed = r.preset, heldout_episodes, heldout_seed
+    loop.preset, loop.heldout_episodes, loop.heldout_seed, loop.exploration = (r.preset, heldout_episodes,
+                                                                               heldout_seed, eval_exploration)
     for message in r.messages():
         loop.say(message)
 
@@ -309,7 +310,7 @@ def _iteration(loop: _Loop, batch: TensorDictBase, t_iter: float) -> dict:
     record["fps"] = record["perf/fps"] = n / max(t_done - t_iter, 1e-9)
     if loop.eval_env is not None and loop.due(loop.eval_every, run.frames - n):
         res = evaluate_policy(parts.policy, loop.eval_env, loop.eval_episodes, loop.eval_seed,
-                              one_per_row=run.env_name is not None)
+                              one_per_row=run.env_name is not None, exploration=loop.exploration)
         record["eval/episode_return"] = res["mean"]
         if loop.baseline:
             record["eval/normalized_score"] = loop.score(res["mean"])
@@ -349,11 +350,11 @@ def _finish(loop: _Loop, train_env: EnvBase) -> TrainResult:
     run = loop.run
     if run.env_name is not None:
         res = heldout_evaluation(run.parts.policy, run.env_name, run.env_kwargs, loop.heldout_episodes,
-                                 loop.heldout_seed, run.max_episode_steps)
+                                 loop.heldout_seed, run.max_episode_steps, loop.exploration)
     else:  # a given env: its own batch, on the held-out seed
         res = evaluate_policy(run.parts.policy, loop.eval_env if loop.eval_env is not None else train_env,
-                              loop.eval_episodes, loop.heldout_seed)
-        res["seed"], res["normalized_score"] = loop.heldout_seed, None
+                              loop.eval_episodes, loop.heldout_seed, exploration=loop.exploration)
+        res["seed"], res["normalized_score"], res["exploration"] = loop.heldout_seed, None, loop.exploration
     score = res["normalized_score"]
     if loop.log_path is not None:
         title = f"{run.algorithm} on {run.env_name or type(train_env).__name__}" + "".join(

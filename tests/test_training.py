@@ -194,6 +194,24 @@ def test_evaluate_samples_a_stochastic_actor_with_exploration_random():
         marl_trl.evaluate("no-such-checkpoint.pt", exploration="greedy")
 
 
+def test_train_evaluates_with_sampled_actions_without_changing_the_run():
+    """``train(..., eval_exploration="random")``: the periodic and final evaluations sample the actor; training itself
+    is the same run as with greedy evaluations (same weights), and the final figure is ``evaluate``'s sampled one on
+    the held-out episodes."""
+    greedy = marl_trl.train("mappo", env="navigation", **tiny("mappo", eval_every=100))
+    sampled = marl_trl.train("mappo", env="navigation", eval_exploration="random", **tiny("mappo", eval_every=100))
+    for a, b in zip(greedy.policy.parameters(), sampled.policy.parameters()):
+        assert torch.equal(a, b)
+    assert sampled.heldout["exploration"] == "random" and greedy.heldout["exploration"] == "deterministic"
+    again = marl_trl.evaluate(sampled.policy, "navigation", episodes=TINY["heldout_episodes"], seed=HELDOUT_SEED,
+                              exploration="random")
+    assert sampled.eval_return == pytest.approx(again["mean"], abs=1e-6) and sampled.eval_return != greedy.eval_return
+    curves = [[h["eval/episode_return"] for h in r.history if "eval/episode_return" in h] for r in (greedy, sampled)]
+    assert len(curves[0]) == len(curves[1]) == 2 and curves[0] != curves[1]
+    with pytest.raises(ValueError, match="exploration must be one of"):
+        marl_trl.train("mappo", env="navigation", eval_exploration="sample", **tiny("mappo"))
+
+
 def run_cli(*args, **kw):
     return subprocess.run([sys.executable, "-m", "marl_trl", *args], capture_output=True, text=True, cwd=ROOT,
                           timeout=300, **kw)
