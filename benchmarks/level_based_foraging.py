@@ -59,6 +59,7 @@ def run_one(algorithm: str, task: str, seed: int, frames: int, eval_episodes: in
     overrides = {"eps_anneal_frames": frames // 2} if algorithm in ("iql", "vdn", "qmix") else {}
     overrides.update(config or {})
     n_agents = int(task.split("-")[2][:-1])
+    threads = torch.get_num_threads()
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -71,9 +72,7 @@ def run_one(algorithm: str, task: str, seed: int, frames: int, eval_episodes: in
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sampled = marl_trl.evaluate(result.policy, eval_env, episodes=eval_episodes, seed=123, exploration="random")
-    for e in (env, eval_env):  # the collector closes the env it ran on
-        if not e.is_closed:
-            e.close()
+    close_keeping_threads(env, eval_env)
     train_returns = [h["train/episode_return"] for h in result.history if "train/episode_return" in h]
     curve = [(h["frames"], h["eval/episode_return"] * n_agents) for h in result.history if "eval/episode_return" in h]
     return {"algorithm": algorithm, "task": task, "seed": seed, "frames": result.history[-1]["frames"],
@@ -81,7 +80,18 @@ def run_one(algorithm: str, task: str, seed: int, frames: int, eval_episodes: in
             "wall_s": wall, "team_return": result.eval_return * n_agents, "team_return_std": result.eval_std * n_agents,
             "team_return_sampled": sampled["mean"] * n_agents,
             "last_train_team_return": train_returns[-1] * n_agents if train_returns else None,
-            "eval_episodes": eval_episodes, "threads": torch.get_num_threads()}
+            "eval_episodes": eval_episodes, "threads": threads}
+
+
+def close_keeping_threads(*envs) -> None:
+    """Close TorchRL envs and keep torch's thread count: closing a batched env sets it to ``min(the initial pool,
+    threads + workers)`` (torchrl 0.14, ``BatchedEnvBase.close``), so after the first run of a sweep at
+    ``--threads 1`` every later run would compute on 2 threads (two such sweeps side by side: 4 threads on 2 cores)."""
+    threads = torch.get_num_threads()
+    for e in envs:
+        if not e.is_closed:
+            e.close()
+    torch.set_num_threads(threads)
 
 
 def throughput(steps: int = 200, rounds: int = 3) -> list[dict]:
@@ -99,9 +109,7 @@ def throughput(steps: int = 200, rounds: int = 3) -> list[dict]:
                 t = time.perf_counter()
                 env.rollout(steps, break_when_any_done=False)
                 rates[label].append(env.batch_size.numel() * steps / (time.perf_counter() - t))
-        for env in envs.values():
-            if not env.is_closed:
-                env.close()
+        close_keeping_threads(*envs.values())
     lbf = statistics.median(rates[f"SerialEnv(8, LBForagingEnv({TASKS[0]}))"])
     return [{"env": k, "steps_per_s": statistics.median(v), "vs_lbf_8x8": statistics.median(v) / lbf}
             for k, v in rates.items()]
