@@ -67,18 +67,19 @@ def run_one(algorithm: str, task: str, seed: int, frames: int, eval_episodes: in
                                 eval_episodes=eval_episodes, eval_every=eval_every or frames, progress=False,
                                 logger=None, **overrides)
     wall = time.perf_counter() - start
-    # the final policy again on the same eval env, its actions sampled as in training (greedy LBF policies can
-    # freeze into a loop that a sampled one escapes; a Q-policy stays greedy)
+    # the final policy again on the final evaluation's episodes (same env, same held-out seed), its actions sampled
+    # as in training (greedy LBF policies can freeze into a loop that a sampled one escapes; a Q-policy stays greedy)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sampled = marl_trl.evaluate(result.policy, eval_env, episodes=eval_episodes, seed=123, exploration="random")
+        sampled = marl_trl.evaluate(result.policy, eval_env, episodes=eval_episodes, seed=result.heldout["seed"],
+                                    exploration="random")
     close_keeping_threads(env, eval_env)
     train_returns = [h["train/episode_return"] for h in result.history if "train/episode_return" in h]
     curve = [(h["frames"], h["eval/episode_return"] * n_agents) for h in result.history if "eval/episode_return" in h]
     return {"algorithm": algorithm, "task": task, "seed": seed, "frames": result.history[-1]["frames"],
             "label": label, "config": overrides, "workers": workers, "curve": curve, "machine": machine(),
             "wall_s": wall, "team_return": result.eval_return * n_agents, "team_return_std": result.eval_std * n_agents,
-            "team_return_sampled": sampled["mean"] * n_agents,
+            "team_return_sampled": sampled["mean"] * n_agents, "sampled_seed": result.heldout["seed"],
             "last_train_team_return": train_returns[-1] * n_agents if train_returns else None,
             "eval_episodes": eval_episodes, "threads": threads}
 
