@@ -217,6 +217,9 @@ class Collection:
         self.learner_device = torch.device(learner_device)
         self.version = 0
         self.started_ray = started_ray
+        # TorchRL's Collector closes the env once total_frames are collected, and closing a batched env resets
+        # torch's thread count to min(the initial pool, threads + workers): shutdown() puts the caller's back
+        self.threads = torch.get_num_threads()
 
     def __iter__(self) -> Iterator[TensorDictBase]:
         try:
@@ -264,6 +267,7 @@ class Collection:
         try:
             self.collector.shutdown(close_env=False) if self.backend == "single" else self.collector.shutdown()
         finally:
+            torch.set_num_threads(self.threads)
             if self.error_dir is not None:
                 shutil.rmtree(self.error_dir, ignore_errors=True)
             if self.started_ray:

@@ -183,3 +183,25 @@ def test_the_default_cap_is_the_envs_own_limit_else_1000_steps():
 def test_a_bad_episode_cap_is_refused(bad):
     with pytest.raises(ValueError, match="max_episode_steps must be an int >= 1 or None"):
         marl_trl.train("vdn", env="two_step", total_frames=16, max_episode_steps=bad, progress=False)
+
+
+def test_training_on_a_batched_env_keeps_the_callers_torch_thread_count(monkeypatch):
+    """TorchRL's Collector closes the env when the run's frames are in, and closing a ``SerialEnv`` sets torch's
+    thread count to ``min(torchrl's initial pool, threads + workers)``: after ``train`` the caller's count holds."""
+    import torch
+    import torchrl
+
+    monkeypatch.setattr(torchrl, "_THREAD_POOL_INIT", 8)  # the bump is visible whatever this machine's cores
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        env = SerialEnv(2, functools.partial(_ours, "navigation", 2))
+        marl_trl.train("vdn", env=env, total_frames=40, **run_settings("vdn", env))
+        assert torch.get_num_threads() == 1
+        closed = SerialEnv(2, functools.partial(_ours, "navigation", 2))
+        closed.rollout(2)
+        closed.close()
+        assert torch.get_num_threads() == 3, "TorchRL's close no longer changes the thread count: drop the restore"
+    finally:
+        torch.set_num_threads(threads)
+
