@@ -45,6 +45,7 @@ import marl_trl
 NAME = "level_based_foraging"
 TASKS = ("Foraging-8x8-2p-2f-coop-v3", "Foraging-10x10-3p-3f-v3")
 ALGORITHMS = ("iql", "vdn", "qmix", "mappo", "ippo")
+STOCHASTIC = ("mappo", "ippo")  # actors that sample (a Q-policy is greedy whichever way it is evaluated)
 WORKERS = 8
 
 
@@ -119,8 +120,9 @@ def throughput(steps: int = 200, rounds: int = 3) -> list[dict]:
 def table(rows: list[dict], speed: list[dict], frames_note: str, speed_machine: str | None = None) -> str:
     out = ["Greedy team return (sum over agents, 1.0 = all food collected) on held-out episodes, mean ± std over "
            "seeds; *sampled actions*: the same final policies on the same eval env with their actions sampled "
-           "(`marl_trl.evaluate(..., exploration=\"random\")`; the value family's Q-policies stay greedy), mean "
-           "over the seeds that measured it (how many); how each recipe's rows were made is below the table.", ""]
+           "(`marl_trl.evaluate(..., exploration=\"random\")`), for the PPO family (a Q-policy is greedy either way), "
+           "mean over the seeds that measured it (how many); how each recipe's rows were made is below the table.",
+           ""]
     out += ["| task | recipe | algorithm | seeds | frames | team return | per seed | sampled actions | "
             "wall s per run (mean / max) |", "|---|---|---|---:|---:|---:|---|---:|---:|"]
     labels = list(dict.fromkeys(r.get("label", "defaults") for r in rows))
@@ -134,7 +136,7 @@ def table(rows: list[dict], speed: list[dict], frames_note: str, speed_machine: 
                 v = [r["team_return"] for r in rs]
                 w = [r["wall_s"] for r in rs]
                 sd = statistics.stdev(v) if len(v) > 1 else 0.0
-                sv = [r["team_return_sampled"] for r in rs if "team_return_sampled" in r]
+                sv = [r["team_return_sampled"] for r in rs if "team_return_sampled" in r and algo in STOCHASTIC]
                 sampled = f"{statistics.mean(sv):.3f} ({len(sv)})" if sv else "—"
                 out.append(f"| {task} | {label} | {algo} | {len(rs)} | {rs[0]['frames']:,} | "
                            f"{statistics.mean(v):.3f} ± {sd:.3f} | {', '.join(f'{x:.2f}' for x in v)} | {sampled} | "
