@@ -196,7 +196,8 @@ def test_training_on_a_batched_env_keeps_the_callers_torch_thread_count(monkeypa
     torch.set_num_threads(1)
     try:
         env = SerialEnv(2, functools.partial(_ours, "navigation", 2))
-        marl_trl.train("vdn", env=env, total_frames=40, max_episode_steps=25, **run_settings("vdn", env))
+        with pytest.warns(UserWarning, match="declares no episode limit"):  # a SerialEnv cannot be asked
+            marl_trl.train("vdn", env=env, total_frames=40, max_episode_steps=25, **run_settings("vdn", env))
         assert torch.get_num_threads() == 1
         closed = SerialEnv(2, functools.partial(_ours, "navigation", 2))
         closed.rollout(2)
