@@ -1,10 +1,14 @@
 # marl-trl: `make demo` runs the main job, `make test` the default test suite, `make test-slow` the learning tests that
 # reproduce paper results (pytest's `slow` marker; CI runs both), `make bench` the env benchmark.
 # All three install the tested dependency set pinned in requirements.lock; `make lock` regenerates it from
-# pyproject.toml, `make test-latest` runs the suite on the newest versions pyproject allows (a separate venv).
+# pyproject.toml, `make test-latest` runs the suite on the newest versions pyproject allows and `make test-floor` on
+# the oldest TorchRL it allows (each in a separate venv).
 PYTHON ?= python3
 VENV ?= .venv
 LATEST_VENV ?= .venv-latest
+FLOOR_VENV ?= .venv-floor
+# the oldest TorchRL pyproject.toml admits, for `make test-floor`
+FLOOR_PINS ?= torchrl==0.14.1 tensordict==0.14.3
 LOCK ?= requirements.lock
 # torch first, from the CPU wheel this machine keeps on disk, so no dependency pulls a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
@@ -15,7 +19,7 @@ TEST_WORKERS ?= auto
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 
-.PHONY: venv install install-test install-bench test test-slow demo bench lock test-latest clean
+.PHONY: venv install install-test install-bench test test-slow demo bench lock test-latest test-floor clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -64,5 +68,16 @@ test-latest:
 	$(LATEST_VENV)/bin/python -m pip list --format=freeze > $(LATEST_VENV)/versions.txt
 	$(LATEST_VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal
 
+# The oldest TorchRL pyproject.toml allows (FLOOR_PINS), everything else as locked, in its own venv: the lower
+# bound is tested, not assumed (marl_trl/compat.py holds what differs between the releases).
+test-floor:
+	test -x $(FLOOR_VENV)/bin/python || $(PYTHON) -m venv $(FLOOR_VENV)
+	$(FLOOR_VENV)/bin/python -m pip install --quiet "$(PIP_SPEC)"
+	$(FLOOR_VENV)/bin/python -m pip install --quiet "$(TORCH_SPEC)"
+	grep -v -E '^(torchrl|tensordict)==' $(LOCK) > $(FLOOR_VENV)/floor.lock
+	$(FLOOR_VENV)/bin/python -m pip install --quiet -c $(FLOOR_VENV)/floor.lock -e ".[test]" $(FLOOR_PINS)
+	$(FLOOR_VENV)/bin/python -m pip list --format=freeze > $(FLOOR_VENV)/versions.txt
+	$(FLOOR_VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal
+
 clean:
-	rm -rf $(VENV) $(LATEST_VENV) build *.egg-info
+	rm -rf $(VENV) $(LATEST_VENV) $(FLOOR_VENV) build *.egg-info

@@ -46,8 +46,8 @@ from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollecto
 from torchrl.data import Unbounded
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.transforms import Transform
-from torchrl.weight_update import SharedMemWeightSyncScheme
 
+from .compat import shared_mem_scheme
 from .environments import cap_episodes, make_env
 from .episodes import RunningReturns
 from .recurrent import recurrent_env, recurrent_modules
@@ -299,10 +299,11 @@ def make_collection(backend: str, env: EnvBase | None, worker_env: Callable[[int
     common = dict(frames_per_batch=frames_per_batch, total_frames=total_frames)
     if backend in ("multisync", "multiasync"):
         cls = MultiSyncCollector if backend == "multisync" else MultiAsyncCollector
-        # asynchronous: weights go to shared memory without waiting for every worker's acknowledgement (a worker
-        # that died mid-batch would never send one; its death is reported at the next batch)
-        extra = {"cat_results": 0} if backend == "multisync" else {
-            "track_policy_version": True, "weight_sync_schemes": {"policy": SharedMemWeightSyncScheme(sync=False)}}
+        # weights through shared memory, atomic where torchrl has it (marl_trl.compat); asynchronous: without waiting
+        # for every worker's acknowledgement (a worker that died mid-batch would never send one; its death is
+        # reported at the next batch)
+        extra = {"cat_results": 0, "weight_sync_schemes": {"policy": shared_mem_scheme()}} if backend == "multisync" \
+            else {"track_policy_version": True, "weight_sync_schemes": {"policy": shared_mem_scheme(sync=False)}}
         try:
             collector = cls(factories, collect_policy, device="cpu", storing_device="cpu",
                             num_threads=torch.get_num_threads(), auto_register_policy_transforms=False, **common,

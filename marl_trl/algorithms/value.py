@@ -56,6 +56,7 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
 from torchrl.objectives.multiagent import QMixerLoss
 from torchrl.objectives.utils import distance_loss
 
+from ..compat import torchrl_version
 from ..config import LOSS_FUNCTIONS, CommFields, ConfigBase, RecurrentFields
 from ..environments import group_map
 from ..models import AgentIdEncoder
@@ -196,12 +197,14 @@ def make_q_policy(env: EnvBase, group: str, cfg: ValueConfig,
 def make_target_updater(loss, cfg: ValueConfig) -> SoftUpdate | HardUpdate:
     """``SoftUpdate(tau=cfg.target_update)`` for a float, ``HardUpdate`` every ``cfg.target_update`` updates for an int.
 
-    ``HardUpdate`` copies when its counter, which starts at 0, equals ``value_network_update_interval``, i.e. on every
-    ``(interval + 1)``-th ``step()``, so the interval is ``target_update - 1``.
+    The copy lands on every ``target_update``-th ``step()`` on either TorchRL this project supports: torchrl 0.15's
+    ``HardUpdate`` copies on every ``value_network_update_interval``-th call, 0.14's when its counter (from 0)
+    equalled the interval, i.e. on every ``(interval + 1)``-th call, so there the interval is ``target_update - 1``.
     """
     if isinstance(cfg.target_update, float):
         return SoftUpdate(loss, tau=cfg.target_update)
-    return HardUpdate(loss, value_network_update_interval=cfg.target_update - 1)
+    interval = cfg.target_update if torchrl_version() >= (0, 15) else cfg.target_update - 1
+    return HardUpdate(loss, value_network_update_interval=interval)
 
 
 def _only_group(env: EnvBase) -> str:
