@@ -18,6 +18,7 @@ import marl_trl
 from marl_trl.algorithms import build, default_config
 from marl_trl.checkpoint import load_checkpoint
 from marl_trl.collection import WORKER_KEY, WorkerEnv, WorkerReturns, check_backend, make_collection
+from marl_trl.compat import torchrl_version
 from marl_trl.episodes import RunningReturns
 from marl_trl.training import TIMING_KEYS
 
@@ -145,6 +146,37 @@ def test_multisync_workers_act_with_the_weights_and_buffers_sent_after_each_upda
     finally:
         collection.shutdown()
     assert greedy[0] < 0.5 and greedy[1:] == [1.0, 1.0]
+
+
+def test_multisync_workers_see_new_weights_only_when_sent_where_torchrl_has_atomic_sync():
+    """torchrl 0.15's atomic shared-memory scheme (marl_trl.compat): a change to the learner's copy reaches the workers
+    at ``sync`` and not before; on 0.14 (no such option) the workers read the shared weights in place."""
+    cfg = default_config("vdn", frames_per_batch=160, hidden_sizes=(16,))
+    env = envs.make_env("navigation", num_envs=16, seed=0)
+    parts = build("vdn", env, cfg)
+    collection = make_collection("multisync", env, lambda w: WorkerEnv(worker=w, seed=0, name="navigation",
+                                                                        num_envs=8),
+                                 parts.exploration_policy, frames_per_batch=160, total_frames=480, num_workers=2,
+                                 learner_device="cpu")
+    collect_policy = collection.collector.policy  # the CPU copy the workers are fed from
+    greedy = []
+    try:
+        for i, batch in enumerate(collection):
+            q, a = batch["agents", "action_value"].argmax(-1), batch["agents", "action"]
+            greedy.append(float((q == (a.argmax(-1) if a.shape != q.shape else a)).float().mean()))
+            if i == 0:  # exploration off in the collector's own copy, not sent
+                for module in collect_policy.modules():
+                    if hasattr(module, "eps"):
+                        module.eps.fill_(0.0)
+            elif i == 1:
+                parts.exploration_module.eps.fill_(0.0)
+                collection.sync(parts.exploration_policy)
+    finally:
+        collection.shutdown()
+    if torchrl_version() >= (0, 15):
+        assert greedy[0] < 0.5 and greedy[1] < 0.5 and greedy[2] == 1.0
+    else:
+        assert greedy[0] < 0.5 and greedy[1] == 1.0 and greedy[2] == 1.0
 
 
 def test_multisync_trains_every_frame_once_checkpoints_and_resumes_on_another_backend(tmp_path):
