@@ -125,21 +125,30 @@ def test_a_worker_env_is_seeded_per_worker_and_stamped():
 
 
 # ------------------------------------------------------------------------------------------- multi-process
-def test_multisync_workers_act_with_the_weights_and_buffers_sent_after_each_update():
-    """Exploration off after the first batch: every later action the workers take is the greedy one."""
-    cfg = default_config("vdn", frames_per_batch=160, hidden_sizes=(16,))
+def _vdn_on_two_workers():
+    """A small VDN's parts and a ``multisync`` collection of 3 batches of 160 frames from 2 workers x 8 envs."""
     env = envs.make_env("navigation", num_envs=16, seed=0)
-    parts = build("vdn", env, cfg)
+    parts = build("vdn", env, default_config("vdn", frames_per_batch=160, hidden_sizes=(16,)))
     collection = make_collection("multisync", env, lambda w: WorkerEnv(worker=w, seed=0, name="navigation",
                                                                         num_envs=8),
                                  parts.exploration_policy, frames_per_batch=160, total_frames=480, num_workers=2,
                                  learner_device="cpu")
+    return parts, collection
+
+
+def _greedy_share(batch) -> float:
+    q, a = batch["agents", "action_value"].argmax(-1), batch["agents", "action"]
+    return float((q == (a.argmax(-1) if a.shape != q.shape else a)).float().mean())
+
+
+def test_multisync_workers_act_with_the_weights_and_buffers_sent_after_each_update():
+    """Exploration off after the first batch: every later action the workers take is the greedy one."""
+    parts, collection = _vdn_on_two_workers()
     greedy = []
     try:
         for batch in collection:
             assert batch.shape == (16, 10) and set(batch[WORKER_KEY][:, 0].tolist()) == {0, 1}
-            q, a = batch["agents", "action_value"].argmax(-1), batch["agents", "action"]
-            greedy.append(float((q == (a.argmax(-1) if a.shape != q.shape else a)).float().mean()))
+            greedy.append(_greedy_share(batch))
             parts.exploration_module.eps.fill_(0.0)
             collection.sync(parts.exploration_policy)
             assert collection.lag(batch) == {}
@@ -149,21 +158,14 @@ def test_multisync_workers_act_with_the_weights_and_buffers_sent_after_each_upda
 
 
 def test_multisync_workers_see_new_weights_only_when_sent_where_torchrl_has_atomic_sync():
-    """torchrl 0.15's atomic shared-memory scheme (marl_trl.compat): a change to the learner's copy reaches the workers
-    at ``sync`` and not before; on 0.14 (no such option) the workers read the shared weights in place."""
-    cfg = default_config("vdn", frames_per_batch=160, hidden_sizes=(16,))
-    env = envs.make_env("navigation", num_envs=16, seed=0)
-    parts = build("vdn", env, cfg)
-    collection = make_collection("multisync", env, lambda w: WorkerEnv(worker=w, seed=0, name="navigation",
-                                                                        num_envs=8),
-                                 parts.exploration_policy, frames_per_batch=160, total_frames=480, num_workers=2,
-                                 learner_device="cpu")
+    """torchrl 0.15's atomic shared-memory scheme (marl_trl.compat): a change to the collector's copy of the policy
+    reaches the workers at ``sync`` and not before; on 0.14 (no such option) the workers read those weights in place."""
+    parts, collection = _vdn_on_two_workers()
     collect_policy = collection.collector.policy  # the CPU copy the workers are fed from
     greedy = []
     try:
         for i, batch in enumerate(collection):
-            q, a = batch["agents", "action_value"].argmax(-1), batch["agents", "action"]
-            greedy.append(float((q == (a.argmax(-1) if a.shape != q.shape else a)).float().mean()))
+            greedy.append(_greedy_share(batch))
             if i == 0:  # exploration off in the collector's own copy, not sent
                 for module in collect_policy.modules():
                     if hasattr(module, "eps"):
