@@ -10,20 +10,24 @@ joint observations flattened).
 - :class:`StateValue` — ``V(s)`` (QTRAN's ``V_jt``).
 - :class:`CentralMixer` — an unrestricted feed-forward mixer of per-agent utilities and the state (Weighted QMIX's
   ``Q̂*``).
+- :class:`DeepHyperQMixer` — TorchRL's ``QMixer`` with a hidden layer in the hypernetworks that make its mixing
+  weights (pymarl's ``hypernet_layers=2``, the setting of pymarl2's tuned QMIX).
 
 References:
     Wang et al., QPLEX: Duplex Dueling Multi-Agent Q-Learning, ICLR 2021. https://arxiv.org/abs/2008.01062
     Son et al., QTRAN: Learning to Factorize with Transformation, ICML 2019. https://arxiv.org/abs/1905.05408
     Rashid et al., Weighted QMIX, NeurIPS 2020. https://arxiv.org/abs/2006.10800
+    Hu et al., Rethinking the Implementation Tricks and Monotonicity Constraint in Cooperative Multi-Agent
+    Reinforcement Learning (pymarl2), 2021. https://arxiv.org/abs/2102.03479
 """
 
 from __future__ import annotations
 
 import torch
 from torch import nn
-from torchrl.modules import MLP
+from torchrl.modules import MLP, QMixer
 
-__all__ = ["CentralMixer", "JointActionValue", "QPLEXMixer", "StateValue"]
+__all__ = ["CentralMixer", "DeepHyperQMixer", "JointActionValue", "QPLEXMixer", "StateValue"]
 
 
 def _mlp(in_features: int, out_features: int, hidden: int, depth: int = 1, device=None) -> MLP:
@@ -128,3 +132,31 @@ class CentralMixer(nn.Module):
 
     def forward(self, q: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([state, q.flatten(-2)], -1))
+
+
+class DeepHyperQMixer(QMixer):
+    """``QMixer`` whose two weight hypernetworks (``hyper_w_1``: the ``n x embed`` first-layer weights,
+    ``hyper_w_final``: the ``embed`` output weights) are ``Linear -> ReLU -> Linear`` with ``hypernet_embed`` hidden
+    units instead of one ``Linear`` (pymarl's ``hypernet_layers=2``, ``hypernet_embed=64``). Everything else, the
+    monotonic mixing (``|w|``), the state-dependent biases and the tensordict interface, is TorchRL's ``QMixer``.
+
+    >>> mixer = DeepHyperQMixer(state_shape=(3,), mixing_embed_dim=4, n_agents=2, hypernet_embed=8, device="cpu")
+    >>> mixer.mix(torch.zeros(5, 2, 1), torch.zeros(5, 3)).shape, type(mixer.hyper_w_1).__name__
+    (torch.Size([5, 1]), 'Sequential')
+    """
+
+    def __init__(self, state_shape, mixing_embed_dim: int, n_agents: int, hypernet_embed: int = 64,
+                 device=None) -> None:
+        super().__init__(state_shape=state_shape, mixing_embed_dim=mixing_embed_dim, n_agents=n_agents,
+                         device=device)
+        self.hypernet_embed = int(hypernet_embed)
+
+        def hypernet(out_features: int) -> nn.Sequential:
+            return nn.Sequential(nn.Linear(self.state_dim, self.hypernet_embed, device=self.device), nn.ReLU(),
+                                 nn.Linear(self.hypernet_embed, out_features, device=self.device))
+
+        self.hyper_w_1 = hypernet(self.embed_dim * self.n_agents)
+        self.hyper_w_final = hypernet(self.embed_dim)
+
+    def extra_repr(self) -> str:
+        return f"n_agents={self.n_agents}, embed_dim={self.embed_dim}, hypernet_embed={self.hypernet_embed}"

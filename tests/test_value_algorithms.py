@@ -91,6 +91,26 @@ def test_loss_is_finite_and_reaches_every_parameter(name):
         assert "td_error" in batch.keys()  # written for prioritised replay
 
 
+@pytest.mark.parametrize("name", ["qmix", "ow_qmix", "cw_qmix"])
+def test_two_layer_hypernetworks_keep_qmix_monotonic_and_learn(name):
+    """``hypernet_layers=2``: the mixer's weight hypernetworks get a hidden layer; Q_tot stays non-decreasing in every
+    agent's utility (its gradient w.r.t. them is >= 0 in any state) and the hidden layers get gradients."""
+    from marl_trl.mixers import DeepHyperQMixer
+
+    torch.manual_seed(0)
+    mixer = DeepHyperQMixer(state_shape=(12,), mixing_embed_dim=4, n_agents=3, hypernet_embed=16, device="cpu")
+    q = torch.randn(64, 3, 1, requires_grad=True)
+    mixer.mix(q, torch.randn(64, 12) * 3).sum().backward()
+    assert (q.grad >= 0).all() and (q.grad > 0).any()
+    env = nav()
+    parts = build(name, env, hypernet_layers=2, hypernet_embed=16, **TINY)
+    sum_losses(parts.loss(collected_batch(parts, env)), parts.loss_keys).backward()
+    hidden = {n: p.grad for n, p in parts.loss.named_parameters() if n.endswith(("hyper_w_1.0.weight",
+                                                                                 "hyper_w_final.0.weight"))}
+    assert len(hidden) == 2 and all(g is not None and g.abs().sum() > 0 for g in hidden.values()), hidden.keys()
+    assert not any("hyper_w_1.0" in n for n, _ in build(name, env, **TINY).loss.named_parameters())
+
+
 @pytest.mark.parametrize("name", VALUE_ALGORITHMS)
 def test_process_batch_adds_team_reward_and_drops_policy_outputs(name):
     env = nav()
@@ -304,6 +324,7 @@ def test_unknown_override_is_a_type_error_listing_fields():
     ("eps_end", -0.1), ("batch_size", 0), ("buffer_size", 10), ("target_update", 1.0), ("target_update", 0),
     ("target_update", True), ("hidden_sizes", (64, 0)), ("optimizer", "sgd"), ("loss_function", "huber"),
     ("max_grad_norm", 0.0), ("share_params", 1), ("eps_anneal_frames", 0), ("mixing_embed_dim", 0),
+    ("hypernet_layers", 3), ("hypernet_layers", True), ("hypernet_embed", 0),
 ])
 def test_nonsense_config_is_a_value_error_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field if field != "buffer_size" else "batch_size"):

@@ -53,14 +53,13 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import step_mdp
-from torchrl.modules.models.multiagent import QMixer
 from torchrl.objectives import LossModule, ValueEstimators
 from torchrl.objectives.utils import dispatch_value_estimator, distance_loss
 
 from ..environments import group_map
 from ..mixers import CentralMixer, JointActionValue, QPLEXMixer, StateValue
 from .parts import AlgorithmParts, AlgorithmSpec
-from .value import ValueConfig, make_q_policy, mixer_key, needs_state, team_parts
+from .value import ValueConfig, make_q_policy, make_qmixer, mixer_key, needs_state, team_parts
 
 __all__ = ["SPECS", "JointQLoss", "QPLEXLoss", "QTRANLoss", "WeightedQMIXLoss", "build_cw_qmix", "build_ow_qmix",
            "build_qplex", "build_qtran"]
@@ -367,7 +366,7 @@ def _build_weighted(env: EnvBase, cfg: ValueConfig, weighting: str) -> Algorithm
     policy, egreedy = make_q_policy(env, g, cfg)
     # the central utilities: a feed-forward agent network (Q* reads the state; no hidden state to collect for it)
     central, _ = make_q_policy(env, g, dataclasses.replace(cfg, agent_net="mlp"), value_key=(g, "central_value"))
-    mixer = QMixer(state_shape=(s,), mixing_embed_dim=cfg.mixing_embed_dim, n_agents=n, device=env.device)
+    mixer = make_qmixer((s,), n, cfg, env.device)
     loss = WeightedQMIXLoss(policy[0], mixer, central[0], CentralMixer(s, n, hidden=cfg.joint_hidden,
                                                                        device=env.device),
                             a, weighting=weighting, alpha=cfg.wqmix_alpha, central_key=(g, "central_value"),

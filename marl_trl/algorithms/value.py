@@ -59,6 +59,7 @@ from torchrl.objectives.utils import distance_loss
 from ..compat import torchrl_version
 from ..config import LOSS_FUNCTIONS, CommFields, ConfigBase, RecurrentFields
 from ..environments import group_map
+from ..mixers import DeepHyperQMixer
 from ..models import AgentIdEncoder
 from ..transforms import GroupDoneFlags, NStepReturns, StandardiseRewards, TeamReward
 from .parts import AlgorithmParts, AlgorithmSpec, agent_net, in_sequences, recurrent_agent_module
@@ -66,6 +67,7 @@ from .parts import AlgorithmParts, AlgorithmSpec, agent_net, in_sequences, recur
 log = logging.getLogger(__name__)
 
 MIXER_INPUTS = ("auto", "state", "observations")
+HYPERNET_LAYERS = (1, 2)
 
 
 __all__ = ["SPECS", "DoubleQMixerLoss", "ValueConfig", "build_iql", "build_qmix", "build_vdn", "make_q_policy",
@@ -105,6 +107,10 @@ class ValueConfig(ConfigBase, RecurrentFields, CommFields):
     optimizer: str = "adam"  # "adam" or "rmsprop" (RMSprop with alpha=0.99, eps=1e-5, as in pymarl)
     lr_end: float | None = None  # None: lr throughout; else lr decays linearly to lr_end at total_frames
     mixing_embed_dim: int = 32  # QMIX only: width of the hypernetwork-generated mixing layer
+    # QMIX, OW-/CW-QMIX: layers of the hypernetworks that make the mixing weights: 1 (TorchRL's QMixer, one Linear
+    # each, as pymarl) or 2 (Linear -> ReLU -> Linear of hypernet_embed units: pymarl2's tuned QMIX)
+    hypernet_layers: int = 1
+    hypernet_embed: int = 64  # QMIX with hypernet_layers=2: the hypernetworks' hidden width
     loss_function: str = "l2"  # TD-error loss: "l2", "l1" or "smooth_l1"
     n_steps: int = 1  # TD target over n steps (TorchRL's MultiStep on collected batches); 1 is TD(0)
     # QMIX only: what the mixer's hypernetworks read: "state" (the root "state"), "observations" (every agent's
@@ -147,7 +153,8 @@ class ValueConfig(ConfigBase, RecurrentFields, CommFields):
         self.check_comm()
         self.check_number("td_lambda", 0.0, 1.0, none_ok=True)
         self.check_bools("double_q", "standardise_rewards")
-        self.check_ints("qplex_heads", "joint_hidden")
+        self.check_ints("qplex_heads", "joint_hidden", "hypernet_embed", "hypernet_layers")
+        self.check_choice("hypernet_layers", HYPERNET_LAYERS)
         self.check_number("lambda_opt", 0.0)
         self.check_number("lambda_nopt", 0.0)
         self.check_number("wqmix_alpha", 0.0, 1.0, low_open=True)
@@ -354,9 +361,17 @@ def build_qmix(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
         log.info("qmix: this env has no root 'state'; the mixer reads the agents' joint observations %s "
                  "(mixer_input='observations')", key)
     state_shape = env.full_observation_spec[key].shape[len(env.batch_size):]
-    mixer = QMixer(state_shape=state_shape, mixing_embed_dim=cfg.mixing_embed_dim, n_agents=n_agents,
-                   device=env.device)
-    return _build_mixed(env, cfg, mixer, [(g, "chosen_action_value"), key])
+    return _build_mixed(env, cfg, make_qmixer(state_shape, n_agents, cfg, env.device),
+                        [(g, "chosen_action_value"), key])
+
+
+def make_qmixer(state_shape, n_agents: int, cfg: ValueConfig, device) -> QMixer:
+    """TorchRL's ``QMixer`` (``cfg.hypernet_layers == 1``) or the :class:`~marl_trl.mixers.DeepHyperQMixer`."""
+    if cfg.hypernet_layers == 1:
+        return QMixer(state_shape=state_shape, mixing_embed_dim=cfg.mixing_embed_dim, n_agents=n_agents,
+                      device=device)
+    return DeepHyperQMixer(state_shape=state_shape, mixing_embed_dim=cfg.mixing_embed_dim, n_agents=n_agents,
+                           hypernet_embed=cfg.hypernet_embed, device=device)
 
 
 def mixer_key(env: EnvBase, group: str, cfg: ValueConfig):
