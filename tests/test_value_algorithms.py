@@ -15,6 +15,7 @@ from torchrl.envs import ExcludeTransform, TransformedEnv
 from torchrl.objectives import HardUpdate, SoftUpdate
 
 import envs
+import marl_trl
 from envs.core.base import BatchedCore, GroupInfo
 from envs.torchrl_env import MultiAgentCoreEnv
 from marl_trl.algorithms import (
@@ -109,6 +110,16 @@ def test_two_layer_hypernetworks_keep_qmix_monotonic_and_learn(name):
                                                                                  "hyper_w_final.0.weight"))}
     assert len(hidden) == 2 and all(g is not None and g.abs().sum() > 0 for g in hidden.values()), hidden.keys()
     assert not any("hyper_w_1.0" in n for n, _ in build(name, env, **TINY).loss.named_parameters())
+
+
+def test_a_two_layer_hypernetwork_run_resumes_from_its_checkpoint(tmp_path):
+    run = dict(env="navigation", hypernet_layers=2, hypernet_embed=8, num_envs=8, frames_per_batch=96, batch_size=48,
+               buffer_size=960, updates_per_batch=2, eval_episodes=4, heldout_episodes=8, progress=False, **TINY)
+    first = marl_trl.train("qmix", log_dir=tmp_path, total_frames=192, checkpoint_every=96, **run)
+    resumed = marl_trl.train("qmix", total_frames=288, resume=first.checkpoint, progress=False, eval_episodes=4,
+                             heldout_episodes=8)
+    assert resumed.config.hypernet_layers == 2 and resumed.history[:2] == first.history
+    assert [h["frames"] for h in resumed.history] == [96, 192, 288]
 
 
 @pytest.mark.parametrize("name", VALUE_ALGORITHMS)
