@@ -5,7 +5,9 @@ A checkpoint is a dict of tensors and plain Python values (no pickled objects), 
 ``ValueError`` that says what is wrong. It holds the algorithm name and config, the env's name, arguments and layout
 (:func:`env_signature`), the loss modules' state (networks and target networks), the optimiser, the exploration
 schedule, counters, the history, the RNG states (torch's, and the env's through its ``rng_state`` /
-``set_rng_state`` methods where it has them) and, for off-policy algorithms, the replay buffer's storage.
+``set_rng_state`` methods where it has them), for off-policy algorithms the replay buffer's storage and, for a run
+with ``keep_best``, the policy of its best periodic evaluation (what :func:`marl_trl.evaluate` of the checkpoint
+plays; ``resume`` continues from the last networks).
 
 :class:`RunState` is what a run carries from one iteration to the next; :meth:`RunState.state_dict` and
 :meth:`RunState.restore` are the two directions between it and a checkpoint. Nothing here builds algorithms (that
@@ -27,6 +29,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.batched_envs import BatchedEnvBase
 
 from .environments import group_map, innermost
+from .selection import BestPolicy
 
 __all__ = ["FORMAT", "POLICY_PLACEHOLDER", "VERSION", "RunState", "checkpointable_plan", "config_dict", "env_signature",
            "load_checkpoint", "load_losses", "save_checkpoint"]
@@ -157,6 +160,8 @@ class RunState:
         iteration: iterations done so far.
         history: one record per iteration.
         max_episode_steps: the episode cap the run was given (``None``: the env's own limit).
+        best: the policy of the best periodic evaluation (:class:`~marl_trl.selection.BestPolicy`) of a run with
+            ``keep_best``, else ``None``.
     """
 
     algorithm: str
@@ -173,6 +178,7 @@ class RunState:
     iteration: int = 0
     history: list = dataclasses.field(default_factory=list)
     max_episode_steps: int | None = None
+    best: BestPolicy | None = None
 
     def state_dict(self) -> dict:
         """The checkpoint of this run (plain values and tensors only)."""
@@ -196,6 +202,7 @@ class RunState:
             "target_counter": getattr(parts.target_updater, "counter", None),
             "torch_rng": torch.get_rng_state(),
             "env_rng": rng_state() if callable(rng_state) else None,
+            "best": self.best.state_dict() if self.best is not None else None,
         }
         if self.buffer is not None and len(self.buffer):
             state["buffer"] = self.buffer.state_dict()
@@ -223,3 +230,5 @@ class RunState:
             set_rng_state(ckpt["env_rng"])
         if self.buffer is not None and "buffer" in ckpt:
             self.buffer.load_state_dict(ckpt["buffer"])
+        if self.best is not None and ckpt.get("best") is not None:  # a run that keeps its best goes on doing so
+            self.best = BestPolicy.from_state_dict(ckpt["best"])

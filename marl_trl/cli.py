@@ -55,6 +55,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--set", action="append", default=[], type=parse_assignment, metavar="KEY=VALUE",
                    help="algorithm config override (repeatable)")
     t.add_argument("--eval-episodes", type=int, default=100)
+    t.add_argument("--eval-every", type=int, default=None,
+                   help="frames between periodic evaluations (default: the preset's, else ten per run)")
+    t.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=None,
+                   help="return the policy of the best periodic evaluation, not the last (default: the preset's)")
     t.add_argument("--checkpoint-every", type=int, default=None)
     t.add_argument("--resume", default=None, help="checkpoint to continue from")
     t.add_argument("--logger", default="csv", choices=["csv", "tensorboard", "none"])
@@ -172,11 +176,13 @@ def _run(args: argparse.Namespace) -> int:
                             progress=not args.no_progress, resume=args.resume, collector=args.collector,
                             num_workers=args.num_workers, ray_address=args.ray_address, device=args.device,
                             preset=None if args.preset.lower() == "none" else args.preset,
-                            eval_exploration=args.eval_exploration, **dict(args.set))
+                            eval_exploration=args.eval_exploration, eval_every=args.eval_every,
+                            keep_best=args.keep_best, **dict(args.set))
     print(json.dumps({"eval_return": result.eval_return, "eval_std": result.eval_std,
                       "normalized_score": result.normalized_score, "preset": result.preset,
                       "heldout": result.heldout, "checkpoint": result.checkpoint,
-                      "frames": result.history[-1]["frames"] if result.history else 0}, indent=2))
+                      "frames": result.history[-1]["frames"] if result.history else 0,
+                      "selected_frames": result.selected_frames}, indent=2))
     return 0
 
 

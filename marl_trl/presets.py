@@ -4,9 +4,9 @@ A preset with ``when`` (config fields and values, e.g. ``{comm = "commnet"}``) i
 run sets those fields*: ``train("mappo", env="navigation", comm="commnet")`` gets the recipe measured with messages,
 ``train("mappo", env="navigation")`` the one without.
 
-A preset holds run settings (``total_frames``, ``num_envs``) and config fields; explicit arguments of ``train`` win
-over it, and a triple without a preset gets the generic defaults. Every preset carries ``result``: the figure it
-reached, the protocol it was measured under and the command that measured it.
+A preset holds run settings (``total_frames``, ``num_envs``, ``eval_every``, ``keep_best``) and config fields;
+explicit arguments of ``train`` win over it, and a triple without a preset gets the generic defaults. Every preset
+carries ``result``: the figure it reached, the protocol it was measured under and the command that measured it.
 
 >>> p = find_preset("mappo", "navigation", {"observe_agents": True})
 >>> p.name, p.run_settings()["total_frames"], p.config_overrides()["frames_per_batch"]
@@ -29,7 +29,7 @@ from typing import Any
 __all__ = ["PRESETS", "RECIPES", "RUN_SETTINGS", "Preset", "find_preset", "get_preset", "list_presets"]
 
 #: preset keys that are arguments of ``train`` rather than config fields
-RUN_SETTINGS = ("total_frames", "num_envs")
+RUN_SETTINGS = ("total_frames", "num_envs", "eval_every", "keep_best")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +46,7 @@ class Preset:
     when: dict = dataclasses.field(default_factory=dict)  # config fields the run must set (to these values)
 
     def run_settings(self) -> dict:
-        """``train`` arguments of the preset (``total_frames``, ``num_envs``)."""
+        """``train`` arguments of the preset (of :data:`RUN_SETTINGS`)."""
         return {k: v for k, v in self.settings.items() if k in RUN_SETTINGS}
 
     def config_overrides(self) -> dict:

@@ -8,7 +8,7 @@ import logging
 import math
 from pathlib import Path
 
-__all__ = ["log_scalars", "make_logger", "plot_learning_curve", "quiet_torchrl"]
+__all__ = ["log_scalars", "make_logger", "plot_learning_curve", "quiet_torchrl", "show_progress"]
 
 
 def make_logger(kind: str | None, log_dir: str | None):
@@ -22,6 +22,20 @@ def make_logger(kind: str | None, log_dir: str | None):
     if kind == "tensorboard":
         return TensorboardLogger(exp_name="tensorboard", log_dir=log_dir)
     raise ValueError(f"logger must be 'csv', 'tensorboard' or None, got {kind!r}.")
+
+
+def show_progress(bar, record: dict, recent: list) -> None:
+    """Move the tqdm ``bar`` to the record's frames; show fps, the mean of the ``recent`` training returns, epsilon
+    and the last evaluation's return where the record has them."""
+    bar.update(record["frames"] - bar.n)
+    post = {"fps": f"{record['fps']:.0f}"}
+    if recent:
+        post["ret"] = f"{sum(recent) / len(recent):.2f}"
+    if "train/epsilon" in record:
+        post["eps"] = f"{record['train/epsilon']:.2f}"
+    if "eval/episode_return" in record:
+        post["eval"] = f"{record['eval/episode_return']:.2f}"
+    bar.set_postfix(post)
 
 
 def log_scalars(logger, record: dict, frames: int) -> None:

@@ -57,6 +57,8 @@ class ResolvedRun:
     checkpoint: dict | None
     max_episode_steps: int | None
     log_dir: Any
+    eval_every: int | None = None
+    keep_best: bool = False
 
     def messages(self) -> list[str]:
         """What the user is told once, before training: the preset used, the budget's rounding."""
@@ -75,10 +77,12 @@ class ResolvedRun:
 
 def resolve_run(algorithm: str | Mapping, env, env_kwargs: dict | None, *, total_frames: int | None, seed: int,
                 num_envs: int | None, resume: str | os.PathLike | None = None, preset: str | None = "auto",
-                max_episode_steps: int | None = None, log_dir=None, overrides: dict | None = None) -> ResolvedRun:
+                max_episode_steps: int | None = None, log_dir=None, overrides: dict | None = None,
+                eval_every: int | None = None, keep_best: bool | None = None) -> ResolvedRun:
     """Everything ``train`` decides before building: explicit arguments first, then the preset of (algorithm, env
     name, env arguments) where one applies, then the generic defaults; a resumed run takes its config, env, seed
-    and batch from the checkpoint (and only its budget from a preset)."""
+    and batch from the checkpoint (and only its budget and evaluation schedule from a preset; it keeps its best
+    policy if its checkpoint holds one)."""
     overrides = dict(overrides or {})
     name, plan = resolve_algorithm(algorithm)
     ckpt = load_checkpoint(resume) if resume is not None else None
@@ -101,8 +105,13 @@ def resolve_run(algorithm: str | Mapping, env, env_kwargs: dict | None, *, total
                                if total_frames is None else total_frames)
     num_envs = check_count("num_envs", settings.get("num_envs", DEFAULT_NUM_ENVS) if num_envs is None else num_envs)
     rounded = math.ceil(total_frames / cfg.frames_per_batch) * cfg.frames_per_batch
+    eval_every = settings.get("eval_every") if eval_every is None else check_count("eval_every", eval_every)
+    if keep_best is None:
+        keep_best = ckpt.get("best") is not None if ckpt is not None else settings.get("keep_best", False)
+    if not isinstance(keep_best, bool):
+        raise TypeError(f"keep_best must be a bool (or None: the preset's), got {keep_best!r}.")
     return ResolvedRun(name, plan, cfg, env, env_kwargs, seed, num_envs, rounded, total_frames, chosen, ckpt,
-                       max_episode_steps, log_dir)
+                       max_episode_steps, log_dir, eval_every, keep_best)
 
 
 def _resumed_settings(ckpt: dict, resume, name: str, plan: dict, env, env_kwargs: dict, overrides: dict):

@@ -21,11 +21,9 @@ schedule, a greedy evaluation every ``eval_every`` frames on a separate env, log
 from __future__ import annotations
 
 import dataclasses
-import logging
 import os
 import time
 from collections.abc import Callable, Mapping
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,17 +32,18 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from . import baselines
 from .algorithms import AlgorithmParts, build, make_optimizer
 from .algorithms.groups import PlanEntry
 from .algorithms.parts import advance_schedule
 from .checkpoint import RunState
-from .collection import WorkerReturns, check_backend, run_collection
-from .environments import cap_episodes, episode_limit, make_env
-from .episodes import exploration_type, normalized
+from .collection import check_backend, run_collection
+from .environments import cap_episodes
+from .episodes import exploration_type
 from .evaluation import HELDOUT_EPISODES, HELDOUT_SEED, evaluate_policy, heldout_evaluation
-from .reporting import log_scalars, make_logger, plot_learning_curve, quiet_torchrl
+from .reporting import log_scalars, plot_learning_curve, quiet_torchrl, show_progress
 from .runsettings import check_count, resolve_env, resolve_run
+from .selection import BestPolicy
+from .trainloop import Loop, make_loop
 from .updates import (
     check_sequences,
     collect_checked,
@@ -57,7 +56,6 @@ from .updates import (
 
 __all__ = ["TIMING_KEYS", "TrainResult", "train"]
 
-log = logging.getLogger(__name__)
 
 #: keys of a history record that depend on the machine's speed (left out when comparing runs)
 TIMING_KEYS = ("wall_time", "fps", "collect_fps", "perf/fps", "perf/collect_fps", "perf/sync_s", "perf/policy_lag",
@@ -86,6 +84,7 @@ class TrainResult:
         heldout: the final evaluation: ``mean``, ``std``, ``episodes``, ``seed``, ``normalized_score`` and, where the
             env has an oracle, the ``random``/``oracle`` returns on the same episodes.
         preset: the name of the preset the run used, else ``None``.
+        selected_frames: with ``keep_best``, the frames at the evaluation whose policy ``policy`` is, else ``None``.
     """
 
     policy: TensorDictModuleBase
@@ -100,47 +99,7 @@ class TrainResult:
     eval_returns_by_group: dict[str, float] = dataclasses.field(default_factory=dict)
     heldout: dict = dataclasses.field(default_factory=dict)
     preset: str | None = None
-
-
-@dataclasses.dataclass
-class _Loop:
-    """What the loop needs besides the run state: where to evaluate, log and checkpoint, and when."""
-
-    run: RunState
-    total_frames: int
-    eval_env: EnvBase | None
-    eval_episodes: int
-    eval_seed: int
-    eval_every: int
-    checkpoint_every: int
-    baseline: dict | None
-    log_path: Path | None
-    logger: Any
-    callback: Callable[[dict, RunState], None] | None
-    device: Any
-    tracker: WorkerReturns
-    bar: Any = None
-    recent: list = dataclasses.field(default_factory=list)
-    preset: Any = None
-    heldout_episodes: int = HELDOUT_EPISODES
-    heldout_seed: int = HELDOUT_SEED
-    exploration: str = "deterministic"  # how the evaluations pick actions (marl_trl.episodes.EXPLORATIONS)
-
-    def say(self, message: str) -> None:
-        """One line for the user: above the progress bar, else to the log."""
-        self.bar.write(message) if self.bar is not None else log.info(message)
-
-    def due(self, every: int, frames_before: int) -> bool:
-        """Whether a multiple of ``every`` frames was passed since ``frames_before`` (or the run just ended)."""
-        frames = self.run.frames
-        return frames // every > frames_before // every or frames >= self.total_frames
-
-    @property
-    def checkpoint_path(self) -> str | None:
-        return str(self.log_path / "checkpoint.pt") if self.log_path is not None else None
-
-    def score(self, value: float) -> float | None:
-        return normalized(value, self.baseline["random"], self.baseline["oracle"]) if self.baseline else None
+    selected_frames: int | None = None
 
 
 # ------------------------------------------------------------------------------------------------------ training
@@ -153,7 +112,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
           collector: str = "single", num_workers: int | None = None, ray_address: str | None = None,
           callback: Callable[[dict, RunState], None] | None = None, max_episode_steps: int | None = None,
           preset: str | None = "auto", heldout_episodes: int = HELDOUT_EPISODES, heldout_seed: int = HELDOUT_SEED,
-          eval_exploration: str = "deterministic", **overrides) -> TrainResult:
+          eval_exploration: str = "deterministic", keep_best: bool | None = None, **overrides) -> TrainResult:
     """Train ``algorithm`` on ``env`` and return the greedy policy, its evaluation and the run's history.
 
     Args:
@@ -169,7 +128,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
         num_envs: batch size of a registered env; default the preset's, else 64.
         log_dir: where the CSV/TensorBoard logs, checkpoints and the learning-curve PNG go; ``None`` keeps nothing.
         env_kwargs: arguments of a registered env (its card lists them).
-        eval_every: frames between greedy evaluations (default: ten evaluations per run).
+        eval_every: frames between greedy evaluations (default: the preset's, else ten evaluations per run).
         eval_episodes: episodes of every evaluation, all run at once on a batched eval env.
         eval_seed: seed of the eval env (separate from the training env).
         eval_env: env for evaluation when ``env`` is not a registered name; without it, only the final
@@ -205,6 +164,10 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
         heldout_seed: their seed; neither ``seed`` nor ``eval_seed`` may equal it.
         eval_exploration: how the evaluations pick actions: ``"deterministic"`` (default: greedy) or ``"random"``
             (a stochastic actor samples; a Q-policy stays greedy): :data:`marl_trl.episodes.EXPLORATIONS`.
+        keep_best: return (and score on the held-out episodes) the policy of the best periodic evaluation rather
+            than the last one (:mod:`marl_trl.selection`; the eval episodes select, the held-out ones score);
+            ``None`` (default): the preset's choice, else ``False``. The checkpoint stores it beside the last
+            networks; a resumed run keeps its own choice.
         **overrides: fields of the algorithm's config (``marl_trl.default_config(algorithm)`` lists them).
 
     Raises:
@@ -214,7 +177,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
     # ---- resolve: algorithm, preset, config, env, budget, what a resumed run keeps
     r = resolve_run(algorithm, env, env_kwargs, total_frames=total_frames, seed=seed, num_envs=num_envs,
                     resume=resume, preset=preset, max_episode_steps=max_episode_steps, log_dir=log_dir,
-                    overrides=overrides)
+                    overrides=overrides, eval_every=eval_every, keep_best=keep_best)
     name, cfg, env_kwargs, seed, total_frames, max_episode_steps = (r.name, r.config, r.env_kwargs, r.seed,
                                                                      r.total_frames, r.max_episode_steps)
     for arg, value in (("eval_episodes", eval_episodes), ("heldout_episodes", heldout_episodes)):
@@ -241,11 +204,11 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
     check_sequences(parts, train_env)
     buffer = make_replay_buffer(parts, learner_device)
     run = RunState(name, cfg, parts, make_optimizer(parts, cfg), train_env, env_name, env_kwargs, seed, r.num_envs,
-                   buffer=buffer, max_episode_steps=max_episode_steps)
+                   buffer=buffer, max_episode_steps=max_episode_steps, best=BestPolicy() if r.keep_best else None)
     if r.checkpoint is not None:
         run.restore(r.checkpoint, resume)
-    loop = _make_loop(run, total_frames, r.log_dir, logger, callback, learner_device, eval_env, eval_episodes,
-                      eval_seed, eval_every, checkpoint_every, progress)
+    loop = make_loop(run, total_frames, r.log_dir, logger, callback, learner_device, eval_env, eval_episodes,
+                      eval_seed, r.eval_every, checkpoint_every, progress)
     loop.preset, loop.heldout_episodes, loop.heldout_seed, loop.exploration = (r.preset, heldout_episodes,
                                                                                heldout_seed, eval_exploration)
     for message in r.messages():
@@ -281,7 +244,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
 
 
 # ------------------------------------------------------------------------------------------- the loop's steps
-def _iteration(loop: _Loop, batch: TensorDictBase, t_iter: float) -> dict:
+def _iteration(loop: Loop, batch: TensorDictBase, t_iter: float) -> dict:
     """Episode returns, update, exploration schedule and (when due) a greedy evaluation for one collected batch."""
     run, parts = loop.run, loop.run.parts
     t_collected = time.perf_counter()
@@ -312,28 +275,22 @@ def _iteration(loop: _Loop, batch: TensorDictBase, t_iter: float) -> dict:
         res = evaluate_policy(parts.policy, loop.eval_env, loop.eval_episodes, loop.eval_seed,
                               one_per_row=run.env_name is not None, exploration=loop.exploration)
         record["eval/episode_return"] = res["mean"]
+        if run.best is not None:
+            run.best.offer(res["mean"], run.frames, parts.policy)
         if loop.baseline:
             record["eval/normalized_score"] = loop.score(res["mean"])
     return record
 
 
-def _notify(loop: _Loop, record: dict) -> None:
+def _notify(loop: Loop, record: dict) -> None:
     """The user's callback, then the progress bar."""
     if loop.callback is not None:
         loop.callback(record, loop.run)
     if loop.bar is not None:
-        loop.bar.update(record["frames"] - loop.bar.n)
-        post = {"fps": f"{record['fps']:.0f}"}
-        if loop.recent:
-            post["ret"] = f"{np.mean(loop.recent):.2f}"
-        if "train/epsilon" in record:
-            post["eps"] = f"{record['train/epsilon']:.2f}"
-        if "eval/episode_return" in record:
-            post["eval"] = f"{record['eval/episode_return']:.2f}"
-        loop.bar.set_postfix(post)
+        show_progress(loop.bar, record, loop.recent)
 
 
-def _checkpoint(loop: _Loop, frames_before: int) -> None:
+def _checkpoint(loop: Loop, frames_before: int) -> None:
     """Write the checkpoint when one is due; never over the last good one with broken networks."""
     run = loop.run
     if loop.checkpoint_path is None or not loop.due(loop.checkpoint_every, frames_before):
@@ -345,9 +302,10 @@ def _checkpoint(loop: _Loop, frames_before: int) -> None:
     run.save(loop.checkpoint_path)
 
 
-def _finish(loop: _Loop, train_env: EnvBase) -> TrainResult:
+def _finish(loop: Loop, train_env: EnvBase) -> TrainResult:
     """The final, held-out evaluation, the learning curve and the result."""
     run = loop.run
+    selected = run.best.restore(run.parts.policy) if run.best is not None else None
     if run.env_name is not None:
         res = heldout_evaluation(run.parts.policy, run.env_name, run.env_kwargs, loop.heldout_episodes,
                                  loop.heldout_seed, run.max_episode_steps, loop.exploration)
@@ -367,31 +325,4 @@ def _finish(loop: _Loop, train_env: EnvBase) -> TrainResult:
                        log_dir=str(loop.log_path) if loop.log_path else None, config=run.config, parts=run.parts,
                        eval_returns_by_group={k[5:]: v for k, v in res.items() if k.startswith("mean/")},
                        heldout={k: v for k, v in res.items() if "/" not in k},
-                       preset=loop.preset.name if loop.preset is not None else None)
-
-
-# ------------------------------------------------------------------------------------------------------- set-up
-def _make_loop(run: RunState, total_frames: int, log_dir, logger, callback, device, eval_env, eval_episodes: int,
-               eval_seed: int, eval_every: int | None, checkpoint_every: int | None, progress: bool) -> _Loop:
-    fpb = run.config.frames_per_batch
-    if run.env_name is not None:
-        eval_env = make_env(run.env_name, num_envs=eval_episodes, seed=eval_seed, **run.env_kwargs)
-    if eval_env is not None:  # the training env's cap, said once (for the training env)
-        eval_env = cap_episodes(eval_env, run.max_episode_steps or episode_limit(run.env), warn=False)
-    baseline = None
-    if run.env_name in baselines.ORACLE_ENVS and run.max_episode_steps is None:  # on the periodic eval's episodes
-        baseline = baselines.baseline_returns(run.env_name, eval_episodes, eval_seed, **run.env_kwargs)
-    log_path = Path(log_dir) if log_dir is not None else None
-    if log_path is not None:
-        log_path.mkdir(parents=True, exist_ok=True)
-    loop = _Loop(run=run, total_frames=total_frames, eval_env=eval_env, eval_episodes=eval_episodes,
-                 eval_seed=eval_seed, eval_every=eval_every or max(fpb, total_frames // 10),
-                 checkpoint_every=checkpoint_every or max(fpb, total_frames // 5), baseline=baseline,
-                 log_path=log_path, logger=make_logger(logger, str(log_path) if log_path else None),
-                 callback=callback, device=device, tracker=WorkerReturns(run.env))
-    if progress:
-        from tqdm.auto import tqdm
-
-        loop.bar = tqdm(total=total_frames, initial=run.frames, unit="fr", dynamic_ncols=True,
-                        desc=f"{run.algorithm}:{run.env_name or 'env'}")
-    return loop
+                       preset=loop.preset.name if loop.preset is not None else None, selected_frames=selected)

@@ -25,6 +25,7 @@ from torchrl.envs import EnvBase
 from ..checkpoint import env_signature, load_checkpoint, load_losses
 from ..environments import group_map
 from ..presets import Preset, find_preset, get_preset
+from ..selection import BestPolicy
 from . import coma, maddpg, mappo, masac, successors, value
 from .groups import FIXED_POLICIES, POLICY_PLACEHOLDER, PlanEntry, checkpointable_plan, group_module, is_fixed
 from .parts import AlgorithmParts, AlgorithmSpec, action_space_of
@@ -319,7 +320,8 @@ def group_policy_from_checkpoint(path: str | os.PathLike, env: EnvBase, group: s
 
 def policy_from_checkpoint(ckpt: dict, env: EnvBase, path="checkpoint") -> tuple[TensorDictModuleBase, AlgorithmParts]:
     """Rebuild the greedy policy stored in a loaded checkpoint (:func:`marl_trl.checkpoint.load_checkpoint`), for
-    an env of the same layout; returns ``(policy, parts)``."""
+    an env of the same layout; returns ``(policy, parts)``. The policy of a run with ``keep_best`` holds the weights
+    of its best periodic evaluation (what ``train`` returned), the rest of ``parts`` the last networks."""
     spec = get_spec(ckpt["algorithm"])
     sig = env_signature(env)
     if sig != ckpt["env_signature"]:
@@ -327,4 +329,6 @@ def policy_from_checkpoint(ckpt: dict, env: EnvBase, path="checkpoint") -> tuple
                          f"but this env has {sig}.")
     parts = build(spec.name, env, spec.config_cls(**ckpt["config"]))
     load_losses(parts, ckpt, path)
+    if ckpt.get("best") is not None:
+        BestPolicy.from_state_dict(ckpt["best"]).restore(parts.policy)
     return parts.policy, parts

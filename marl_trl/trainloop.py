@@ -1,0 +1,95 @@
+"""The state of a training loop besides the run itself (:class:`Loop`: where and when to evaluate, log and
+checkpoint) and its set-up (:func:`make_loop`), for :func:`marl_trl.training.train`."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from torchrl.envs import EnvBase
+
+from . import baselines
+from .checkpoint import RunState
+from .collection import WorkerReturns
+from .environments import cap_episodes, episode_limit, make_env
+from .episodes import normalized
+from .evaluation import HELDOUT_EPISODES, HELDOUT_SEED
+from .reporting import make_logger
+
+__all__ = ["Loop", "make_loop"]
+
+log = logging.getLogger("marl_trl.training")  # the trainer's messages keep the trainer's logger name
+
+
+@dataclasses.dataclass
+class Loop:
+    """What the loop needs besides the run state: where to evaluate, log and checkpoint, and when."""
+
+    run: RunState
+    total_frames: int
+    eval_env: EnvBase | None
+    eval_episodes: int
+    eval_seed: int
+    eval_every: int
+    checkpoint_every: int
+    baseline: dict | None
+    log_path: Path | None
+    logger: Any
+    callback: Callable[[dict, RunState], None] | None
+    device: Any
+    tracker: WorkerReturns
+    bar: Any = None
+    recent: list = dataclasses.field(default_factory=list)
+    preset: Any = None
+    heldout_episodes: int = HELDOUT_EPISODES
+    heldout_seed: int = HELDOUT_SEED
+    exploration: str = "deterministic"  # how the evaluations pick actions (marl_trl.episodes.EXPLORATIONS)
+
+    def say(self, message: str) -> None:
+        """One line for the user: above the progress bar, else to the log."""
+        self.bar.write(message) if self.bar is not None else log.info(message)
+
+    def due(self, every: int, frames_before: int) -> bool:
+        """Whether a multiple of ``every`` frames was passed since ``frames_before`` (or the run just ended)."""
+        frames = self.run.frames
+        return frames // every > frames_before // every or frames >= self.total_frames
+
+    @property
+    def checkpoint_path(self) -> str | None:
+        return str(self.log_path / "checkpoint.pt") if self.log_path is not None else None
+
+    def score(self, value: float) -> float | None:
+        return normalized(value, self.baseline["random"], self.baseline["oracle"]) if self.baseline else None
+
+
+def make_loop(run: RunState, total_frames: int, log_dir, logger, callback, device, eval_env, eval_episodes: int,
+               eval_seed: int, eval_every: int | None, checkpoint_every: int | None, progress: bool) -> Loop:
+    fpb = run.config.frames_per_batch
+    if run.env_name is not None:
+        eval_env = make_env(run.env_name, num_envs=eval_episodes, seed=eval_seed, **run.env_kwargs)
+    if run.best is not None and eval_env is None:
+        raise ValueError("keep_best=True selects the policy of the best periodic evaluation, but this run has none: "
+                         "pass eval_env=<an env like the training one> (or a registered env name), or "
+                         "keep_best=False.")
+    if eval_env is not None:  # the training env's cap, said once (for the training env)
+        eval_env = cap_episodes(eval_env, run.max_episode_steps or episode_limit(run.env), warn=False)
+    baseline = None
+    if run.env_name in baselines.ORACLE_ENVS and run.max_episode_steps is None:  # on the periodic eval's episodes
+        baseline = baselines.baseline_returns(run.env_name, eval_episodes, eval_seed, **run.env_kwargs)
+    log_path = Path(log_dir) if log_dir is not None else None
+    if log_path is not None:
+        log_path.mkdir(parents=True, exist_ok=True)
+    loop = Loop(run=run, total_frames=total_frames, eval_env=eval_env, eval_episodes=eval_episodes,
+                 eval_seed=eval_seed, eval_every=eval_every or max(fpb, total_frames // 10),
+                 checkpoint_every=checkpoint_every or max(fpb, total_frames // 5), baseline=baseline,
+                 log_path=log_path, logger=make_logger(logger, str(log_path) if log_path else None),
+                 callback=callback, device=device, tracker=WorkerReturns(run.env))
+    if progress:
+        from tqdm.auto import tqdm
+
+        loop.bar = tqdm(total=total_frames, initial=run.frames, unit="fr", dynamic_ncols=True,
+                        desc=f"{run.algorithm}:{run.env_name or 'env'}")
+    return loop
