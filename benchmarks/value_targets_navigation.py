@@ -45,7 +45,7 @@ def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, bas
                        preset=preset, **{**base, **overrides})
     out = {"label": label, "algo": algorithm, "preset": preset, "env": env, "env_kwargs": env_kwargs, "kw": overrides,
            "seed": int(seed), "threads": torch.get_num_threads(), "score": r.normalized_score,
-           "return": r.eval_return, "wall_s": time.time() - t,
+           "return": r.eval_return, "wall_s": time.time() - t, "selected_frames": r.selected_frames,
            "last_logs": {k: round(v, 4) for k, v in r.history[-1].items() if isinstance(v, float)},
            "curve": [round(h["eval/normalized_score"], 3) for h in r.history if "eval/normalized_score" in h]}
     return append_line(out_path, out, echo=True)

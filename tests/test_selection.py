@@ -100,6 +100,11 @@ def test_best_policy_keeps_only_finite_improvements_and_refuses_another_policy()
 
 
 def test_explicit_arguments_win_over_a_presets_evaluation_settings():
+    r = resolve_run("qmix", "simple_spread", {}, total_frames=None, seed=0, num_envs=None)
+    assert r.preset.name == "qmix-simple_spread" and (r.eval_every, r.keep_best) == (25_600, True)
+    r = resolve_run("qmix", "simple_spread", {}, total_frames=None, seed=0, num_envs=None, eval_every=12_800,
+                    keep_best=False)
+    assert r.preset.name == "qmix-simple_spread" and (r.eval_every, r.keep_best) == (12_800, False)
     r = resolve_run("vdn", "navigation", {}, total_frames=None, seed=0, num_envs=None, preset=None)
     assert (r.eval_every, r.keep_best) == (None, False)
     r = resolve_run("vdn", "navigation", {}, total_frames=None, seed=0, num_envs=None, preset=None,
