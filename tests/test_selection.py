@@ -3,6 +3,7 @@ and kept through a resume; training itself is unchanged; bad input is refused be
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -110,3 +111,17 @@ def test_explicit_arguments_win_over_a_presets_evaluation_settings():
     r = resolve_run("vdn", "navigation", {}, total_frames=None, seed=0, num_envs=None, preset=None,
                     eval_every=500, keep_best=True)
     assert (r.eval_every, r.keep_best) == (500, True)
+
+
+def test_the_cli_keeps_the_best_policy_and_reports_its_frames(runs, capsys):
+    from marl_trl.cli import main
+
+    argv = ["train", "vdn", "--env", "navigation", "--frames", "1200", "--num-envs", "20", "--seed", "2", "--preset",
+            "none", "--eval-every", "100", "--eval-episodes", str(EVAL_EPISODES), "--logger", "none",
+            "--no-progress", "--set", "frames_per_batch=100", "--set", "batch_size=32", "--set", "buffer_size=2000",
+            "--set", "updates_per_batch=4", "--set", "hidden_sizes=(16,)", "--set", "lr=3e-3"]
+    assert main([*argv, "--keep-best"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["frames"] == 1200 and report["selected_frames"] == runs[0].selected_frames  # the same run
+    assert main([*argv, "--no-keep-best"]) == 0
+    assert json.loads(capsys.readouterr().out)["selected_frames"] is None
