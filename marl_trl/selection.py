@@ -7,6 +7,8 @@ other on the held-out episodes (``heldout_seed``), which the selection never saw
 validation set, the held-out ones the test set.
 
 >>> import torch
+
+from .environments import group_map
 >>> from tensordict.nn import TensorDictModule
 >>> policy = TensorDictModule(torch.nn.Linear(2, 1), in_keys=["x"], out_keys=["y"])
 >>> best = BestPolicy()
@@ -27,7 +29,9 @@ import math
 
 import torch
 
-__all__ = ["BestPolicy"]
+from .environments import group_map
+
+__all__ = ["BestPolicy", "selection_key"]
 
 
 @dataclasses.dataclass
@@ -75,3 +79,21 @@ class BestPolicy:
     @classmethod
     def from_state_dict(cls, state: dict) -> BestPolicy:
         return cls(float(state["score"]), state["frames"], state["weights"])
+
+
+def selection_key(parts, env) -> str:
+    """The entry of an evaluation's result (:func:`marl_trl.evaluation.evaluate_policy`) that ``keep_best``
+    compares: ``"mean"`` on an env of one group, ``"mean/<group>"`` of the one group that trains on an env of several
+    (the others held to fixed policies: ``train({"agents": "mappo", "adversaries": "random"}, ...)``). When several
+    groups train against each other "best" has no single meaning: a ``ValueError``."""
+    groups = list(group_map(env))
+    if len(groups) <= 1:
+        return "mean"
+    trained = [g for g in parts.losses() if g]
+    if len(trained) == 1:
+        return f"mean/{trained[0]}"
+    raise ValueError(f"keep_best=True compares the periodic evaluations by one return, but on this env of groups "
+                     f"{groups} the groups {trained or groups} all train: which policy is best is ambiguous when "
+                     f"groups compete. Hold all groups but one to fixed policies (e.g. {{'{groups[0]}': 'mappo', "
+                     f"'{groups[1]}': 'random'}}), compare the checkpoints (marl_trl.league rates them), or use "
+                     f"keep_best=False.")

@@ -167,7 +167,8 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
         keep_best: return (and score on the held-out episodes) the policy of the best periodic evaluation rather
             than the last one (:mod:`marl_trl.selection`; the eval episodes select, the held-out ones score);
             ``None`` (default): the preset's choice, else ``False``. The checkpoint stores it beside the last
-            networks; a resumed run keeps its own choice.
+            networks; a resumed run keeps its own choice. With several groups, the return of the one that trains
+            selects (:func:`marl_trl.selection.selection_key`; refused when several train).
         **overrides: fields of the algorithm's config (``marl_trl.default_config(algorithm)`` lists them).
 
     Raises:
@@ -275,8 +276,11 @@ def _iteration(loop: Loop, batch: TensorDictBase, t_iter: float) -> dict:
         res = evaluate_policy(parts.policy, loop.eval_env, loop.eval_episodes, loop.eval_seed,
                               one_per_row=run.env_name is not None, exploration=loop.exploration)
         record["eval/episode_return"] = res["mean"]
+        by_group = {k[5:]: v for k, v in res.items() if k.startswith("mean/")}
+        for g, v in by_group.items() if len(by_group) > 1 else ():
+            record[f"eval/episode_return/{g}"] = v
         if run.best is not None:
-            run.best.offer(res["mean"], run.frames, parts.policy)
+            run.best.offer(res[loop.best_key], run.frames, parts.policy)
         if loop.baseline:
             record["eval/normalized_score"] = loop.score(res["mean"])
     return record

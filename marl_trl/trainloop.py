@@ -18,6 +18,7 @@ from .environments import cap_episodes, episode_limit, make_env
 from .episodes import normalized
 from .evaluation import HELDOUT_EPISODES, HELDOUT_SEED
 from .reporting import make_logger
+from .selection import selection_key
 
 __all__ = ["Loop", "make_loop"]
 
@@ -47,6 +48,7 @@ class Loop:
     heldout_episodes: int = HELDOUT_EPISODES
     heldout_seed: int = HELDOUT_SEED
     exploration: str = "deterministic"  # how the evaluations pick actions (marl_trl.episodes.EXPLORATIONS)
+    best_key: str = "mean"  # the evaluation return keep_best compares (marl_trl.selection.selection_key)
 
     def say(self, message: str) -> None:
         """One line for the user: above the progress bar, else to the log."""
@@ -74,6 +76,7 @@ def make_loop(run: RunState, total_frames: int, log_dir, logger, callback, devic
         raise ValueError("keep_best=True selects the policy of the best periodic evaluation, but this run has none: "
                          "pass eval_env=<an env like the training one> (or a registered env name), or "
                          "keep_best=False.")
+    best_key = selection_key(run.parts, run.env) if run.best is not None else "mean"
     if eval_env is not None:  # the training env's cap, said once (for the training env)
         eval_env = cap_episodes(eval_env, run.max_episode_steps or episode_limit(run.env), warn=False)
     baseline = None
@@ -86,7 +89,7 @@ def make_loop(run: RunState, total_frames: int, log_dir, logger, callback, devic
                  eval_seed=eval_seed, eval_every=eval_every or max(fpb, total_frames // 10),
                  checkpoint_every=checkpoint_every or max(fpb, total_frames // 5), baseline=baseline,
                  log_path=log_path, logger=make_logger(logger, str(log_path) if log_path else None),
-                 callback=callback, device=device, tracker=WorkerReturns(run.env))
+                 callback=callback, device=device, tracker=WorkerReturns(run.env), best_key=best_key)
     if progress:
         from tqdm.auto import tqdm
 

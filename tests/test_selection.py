@@ -125,3 +125,18 @@ def test_the_cli_keeps_the_best_policy_and_reports_its_frames(runs, capsys):
     assert report["frames"] == 1200 and report["selected_frames"] == runs[0].selected_frames  # the same run
     assert main([*argv, "--no-keep-best"]) == 0
     assert json.loads(capsys.readouterr().out)["selected_frames"] is None
+
+
+def test_on_an_env_of_several_groups_the_return_of_the_one_training_group_selects():
+    run = dict(env="simple_tag", total_frames=1600, num_envs=8, frames_per_batch=200, eval_every=200, eval_episodes=8,
+               heldout_episodes=16, progress=False, logger=None, keep_best=True)
+    with pytest.raises(ValueError, match="ambiguous when groups compete"):
+        marl_trl.train("mappo", preset=None, **run)  # both groups train: refused before training
+    result = marl_trl.train({"agents": "mappo", "adversaries": "random"}, seed=1, **run)
+    prey = [(h["eval/episode_return/agents"], h["frames"]) for h in result.history if "eval/episode_return" in h]
+    top = max(r for r, _ in prey)
+    assert len(prey) == 8 and result.selected_frames == next(f for r, f in prey if r == top)
+    # not the evaluation the first group's return (the adversaries', "eval/episode_return") would have picked
+    first = [(h["eval/episode_return"], h["frames"]) for h in result.history if "eval/episode_return" in h]
+    assert result.selected_frames != next(f for r, f in first if r == max(r for r, _ in first))
+
