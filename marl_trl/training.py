@@ -69,7 +69,8 @@ class TrainResult:
 
     Attributes:
         policy: the greedy policy (a ``TensorDictModule``), usable as ``env.rollout(n, result.policy)``.
-        eval_return: mean episode return of the final greedy policy on the held-out episodes (``heldout_episodes``
+        eval_return: mean episode return of the returned greedy policy (the last; with ``keep_best`` the best
+            periodic evaluation's) on the held-out episodes (``heldout_episodes``
             of a registered env on ``heldout_seed``; of a given env, ``eval_episodes`` on ``heldout_seed``) (team
             return; per-agent mean for envs whose agents differ).
         eval_std: standard deviation of those episode returns.
