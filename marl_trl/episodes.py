@@ -16,8 +16,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["EXPLORATIONS", "RunningReturns", "episode_returns", "exploration_type", "normalized", "reward_groups",
-           "summarize"]
+__all__ = ["EXPLORATIONS", "RunningReturns", "episode_returns", "exploration_type", "group_means", "normalized",
+           "reward_groups", "summarize"]
 
 
 def reward_groups(env: EnvBase) -> dict[str, tuple]:
@@ -147,6 +147,15 @@ def summarize(returns: dict[str, torch.Tensor]) -> dict:
         out[f"mean/{g}"] = float(r.mean())
         out[f"std/{g}"] = float(r.std(unbiased=False))
     return out
+
+
+def group_means(summary: dict) -> dict[str, float]:
+    """``{group: mean return}`` of a :func:`summarize` result.
+
+    >>> group_means(summarize({"agents": torch.tensor([1.0, 3.0]), "adversaries": torch.tensor([0.0])}))
+    {'agents': 2.0, 'adversaries': 0.0}
+    """
+    return {k[5:]: v for k, v in summary.items() if k.startswith("mean/")}
 
 
 def normalized(value: float, random: float, oracle: float) -> float:

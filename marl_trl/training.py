@@ -38,7 +38,7 @@ from .algorithms.parts import advance_schedule
 from .checkpoint import RunState
 from .collection import check_backend, run_collection
 from .environments import cap_episodes
-from .episodes import exploration_type
+from .episodes import exploration_type, group_means
 from .evaluation import HELDOUT_EPISODES, HELDOUT_SEED, evaluate_policy, heldout_evaluation
 from .reporting import log_scalars, plot_learning_curve, quiet_torchrl, show_progress
 from .runsettings import check_count, resolve_env, resolve_run
@@ -277,9 +277,9 @@ def _iteration(loop: Loop, batch: TensorDictBase, t_iter: float) -> dict:
         res = evaluate_policy(parts.policy, loop.eval_env, loop.eval_episodes, loop.eval_seed,
                               one_per_row=run.env_name is not None, exploration=loop.exploration)
         record["eval/episode_return"] = res["mean"]
-        by_group = {k[5:]: v for k, v in res.items() if k.startswith("mean/")}
-        for g, v in by_group.items() if len(by_group) > 1 else ():
-            record[f"eval/episode_return/{g}"] = v
+        by_group = group_means(res)
+        if len(by_group) > 1:
+            record.update({f"eval/episode_return/{g}": v for g, v in by_group.items()})
         if run.best is not None:
             run.best.offer(res[loop.best_key], run.frames, parts.policy)
         if loop.baseline:
@@ -328,6 +328,6 @@ def _finish(loop: Loop, train_env: EnvBase) -> TrainResult:
     return TrainResult(policy=run.parts.policy, eval_return=res["mean"], eval_std=res["std"], normalized_score=score,
                        history=run.history, checkpoint=loop.checkpoint_path,
                        log_dir=str(loop.log_path) if loop.log_path else None, config=run.config, parts=run.parts,
-                       eval_returns_by_group={k[5:]: v for k, v in res.items() if k.startswith("mean/")},
+                       eval_returns_by_group=group_means(res),
                        heldout={k: v for k, v in res.items() if "/" not in k},
                        preset=loop.preset.name if loop.preset is not None else None, selected_frames=selected)
