@@ -7,8 +7,6 @@ other on the held-out episodes (``heldout_seed``), which the selection never saw
 validation set, the held-out ones the test set.
 
 >>> import torch
-
-from .environments import group_map
 >>> from tensordict.nn import TensorDictModule
 >>> policy = TensorDictModule(torch.nn.Linear(2, 1), in_keys=["x"], out_keys=["y"])
 >>> best = BestPolicy()
