@@ -48,6 +48,13 @@ class QPLEXMixer(nn.Module):
     As every ``A_i' <= 0`` with equality at the agent's greedy action and every ``λ_i > 0``, the joint greedy action
     maximises ``Q_tot`` (the IGM principle), while ``λ`` lets ``Q_tot`` represent non-monotonic payoffs.
 
+    The sum is computed as QPLEX's code does, ``Q_tot = Σ_i (w_i Q_i + b_i) + Σ_i (λ_i − 1) A_i'`` (the same value),
+    and with ``stop_gradient=True`` (its code's ``is_minus_one`` with the advantages detached) the agents and ``w``
+    learn through the first sum only, ``λ`` through the second: the agents' utility of a taken action follows the
+    TD error with weight ``w_i`` whatever ``λ`` is. ``stop_gradient=False`` lets the gradient flow through
+    ``λ_i A_i'`` into the agents too, and a ``λ`` that shrinks at a joint action then starves its utilities of
+    gradient.
+
     >>> mixer = QPLEXMixer(state_dim=3, n_agents=2, n_actions=4, embed_dim=8)
     >>> q, v, s = torch.tensor([[-1.0, 0.5]]), torch.tensor([[0.0, 0.5]]), torch.zeros(1, 3)
     >>> greedy, taken = torch.eye(4)[torch.tensor([[0, 0]])], torch.eye(4)[torch.tensor([[1, 2]])]
@@ -58,9 +65,10 @@ class QPLEXMixer(nn.Module):
     """
 
     def __init__(self, state_dim: int, n_agents: int, n_actions: int, embed_dim: int = 64, heads: int = 4,
-                 device=None) -> None:
+                 stop_gradient: bool = True, device=None) -> None:
         super().__init__()
         self.n_agents, self.n_actions, self.heads = int(n_agents), int(n_actions), int(heads)
+        self.stop_gradient = bool(stop_gradient)
         self.weight = _mlp(state_dim, n_agents, embed_dim, device=device)
         self.bias = _mlp(state_dim, n_agents, embed_dim, device=device)
         self.keys = nn.ModuleList(_mlp(state_dim, 1, embed_dim, device=device) for _ in range(heads))
@@ -76,12 +84,15 @@ class QPLEXMixer(nn.Module):
 
     def forward(self, q: torch.Tensor, v: torch.Tensor, actions: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         w = self.weight(state).abs() + 1e-10  # [*B, n]
-        v_tot = (w * v + self.bias(state)).sum(-1, keepdim=True)
-        a_tot = (self.lambdas(actions, state) * w * (q - v)).sum(-1, keepdim=True)
-        return v_tot + a_tot
+        q_sum = (w * q + self.bias(state)).sum(-1, keepdim=True)
+        advantage = w * (q - v)  # A_i' <= 0
+        if self.stop_gradient:
+            advantage = advantage.detach()
+        return q_sum + ((self.lambdas(actions, state) - 1.0) * advantage).sum(-1, keepdim=True)
 
     def extra_repr(self) -> str:
-        return f"n_agents={self.n_agents}, n_actions={self.n_actions}, heads={self.heads}"
+        return (f"n_agents={self.n_agents}, n_actions={self.n_actions}, heads={self.heads}, "
+                f"stop_gradient={self.stop_gradient}")
 
 
 class JointActionValue(nn.Module):

@@ -37,6 +37,32 @@ def test_qplex_joint_greedy_action_is_the_agents_greedy_actions(seed, n_agents, 
     assert torch.equal(best, q.argmax(-1)), (q, q_tot)
 
 
+def test_qplex_stop_gradient_keeps_the_value_and_routes_the_agents_gradient_through_w():
+    """QPLEX's code detaches the advantages: the same Q_tot, dQ_tot/dq_i = w_i and no gradient to v_i; without the
+    detach dQ_tot/dq_i = lambda_i w_i and dQ_tot/dv_i = (1 - lambda_i) w_i."""
+    torch.manual_seed(0)
+    n, a, batch = 3, 4, 6
+    actions = torch.eye(a)[torch.randint(0, a, (batch, n))]
+    state = torch.randn(batch, 5)
+    values, grads = {}, {}
+    for stop in (True, False):
+        torch.manual_seed(1)
+        mixer = QPLEXMixer(state_dim=5, n_agents=n, n_actions=a, embed_dim=8, stop_gradient=stop)
+        q = (-torch.rand(batch, n)).requires_grad_()
+        v = torch.zeros(batch, n, requires_grad=True)
+        values[stop] = mixer(q, v, actions, state)
+        values[stop].sum().backward()
+        grads[stop] = q.grad, v.grad
+        w = (mixer.weight(state).abs() + 1e-10).detach()
+        lam = mixer.lambdas(actions, state).detach()
+    torch.testing.assert_close(values[True], values[False])
+    torch.testing.assert_close(grads[True][0], w)
+    assert grads[True][1] is None  # no path from v to Q_tot but through the detached advantage
+    torch.testing.assert_close(grads[False][0], lam * w)
+    torch.testing.assert_close(grads[False][1], (1 - lam) * w)
+    assert not torch.allclose(grads[True][0], grads[False][0])
+
+
 def test_qtran_losses_follow_the_definitions_on_a_hand_built_batch():
     env = envs.make_env("matrix", preset="qtran", num_envs=32, seed=0)
     parts = build("qtran", env, hidden_sizes=(8,), eps_init=1.0, eps_end=1.0, lambda_opt=1.0, lambda_nopt=1.0)

@@ -7,7 +7,7 @@ of its own (the networks in :mod:`marl_trl.mixers`):
 - ``"qplex"`` (:class:`QPLEXLoss`): ``Q_tot = Σ_i (w_i V_i + b_i) + Σ_i λ_i(s, u) w_i A_i`` (duplex dueling: the
   advantages re-weighted by positive attention over the state and the joint action), trained on
   ``(Q_tot(s, u) − y)²`` with a double-Q target (the online agents' greedy next action, valued by the target networks),
-  as QPLEX's code does.
+  as QPLEX's code does; by default (``qplex_stop_gradient``) the advantages under ``λ`` are detached, as there too.
 - ``"qtran"`` (:class:`QTRANLoss`, QTRAN-base): an unrestricted joint ``Q_jt(s, u)`` and ``V_jt(s)``;
   ``L = L_td + λ_opt L_opt + λ_nopt L_nopt`` with ``L_td = (Q_jt(s, u) − y)²``, ``y`` from the target ``Q_jt`` at the
   agents' greedy next action, ``L_opt = (Σ_i Q_i(ū_i) − Q̂_jt(s, ū) + V_jt(s))²`` at the greedy action ``ū`` and
@@ -346,7 +346,8 @@ def build_qplex(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
     ``qplex_heads`` heads)."""
     g, n, a, key, s = _agents(env, cfg)
     policy, egreedy = make_q_policy(env, g, cfg)
-    mixer = QPLEXMixer(s, n, a, embed_dim=cfg.mixing_embed_dim, heads=cfg.qplex_heads, device=env.device)
+    mixer = QPLEXMixer(s, n, a, embed_dim=cfg.mixing_embed_dim, heads=cfg.qplex_heads,
+                       stop_gradient=cfg.qplex_stop_gradient, device=env.device)
     return _finish(QPLEXLoss(policy[0], mixer, a, loss_function=cfg.loss_function), policy, egreedy, cfg, env, g,
                    key, ("loss",))
 
