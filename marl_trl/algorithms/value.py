@@ -126,11 +126,7 @@ class ValueConfig(ConfigBase, RecurrentFields, CommFields):
     # standardise the (team) reward with running mean/std before storing it (pymarl's standardise_rewards)
     standardise_rewards: bool = False
     qplex_heads: int = 4  # QPLEX only: attention heads of the duplex dueling mixer (its width: mixing_embed_dim)
-    # QPLEX only: detach the advantages under the attention weights (QPLEX's code): the agents learn through
-    # sum_i (w_i Q_i + b_i), the attention through sum_i (lambda_i - 1) A_i'. False lets the gradient reach the
-    # agents through lambda too (navigation observe_agents, value_fast, seeds 0-2: 0.912 / 0.815 / 0.870 against
-    # 0.938 / 0.910 / 0.916 with the detach)
-    qplex_stop_gradient: bool = True
+    qplex_stop_gradient: bool = True  # QPLEX only: detach the advantages under lambda, as its code (QPLEXMixer)
     joint_hidden: int = 64  # QTRAN's Q_jt / V_jt and Weighted QMIX's central mixer: hidden width (2 layers)
     lambda_opt: float = 1.0  # QTRAN only: weight of L_opt (pymarl: 1)
     lambda_nopt: float = 0.1  # QTRAN only: weight of L_nopt (pymarl: 0.1)
