@@ -22,9 +22,12 @@ True
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import tomllib
 from importlib import resources
 from typing import Any
+
+import envs
 
 __all__ = ["PRESETS", "RECIPES", "RUN_SETTINGS", "Preset", "find_preset", "get_preset", "list_presets"]
 
@@ -56,11 +59,25 @@ class Preset:
     def matches(self, algorithm: str, env: str, env_kwargs: dict | None, overrides: dict | None = None) -> bool:
         """The triple is this preset's, and the run's config ``overrides`` set every field of ``when``."""
         given = overrides or {}
-        return (self.algorithm == algorithm and self.env == env and dict(env_kwargs or {}) == self.env_kwargs
+        return (self.algorithm == algorithm and self.env == env
+                and _non_default(env, env_kwargs) == _non_default(self.env, self.env_kwargs)
                 and all(k in given and _plain(given[k]) == v for k, v in self.when.items()))
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def _non_default(env: str | None, env_kwargs: dict | None) -> dict:
+    """``env_kwargs`` without the arguments given at the env's own default (``{"observe_agents": False}`` is
+    navigation's ``{}``); an env that is not one of ``envs``' keeps what was given."""
+    given = dict(env_kwargs or {})
+    if env not in envs.REGISTRY:
+        return given
+    params = inspect.signature(envs.core_class(env).__init__).parameters
+    plain = (bool, int, float, str, type(None))
+    return {k: v for k, v in given.items()
+            if not (k in params and isinstance(v, plain) and type(v) is type(params[k].default)
+                    and v == params[k].default)}
 
 
 def _plain(value: Any) -> Any:

@@ -59,6 +59,18 @@ def test_presets_reuse_the_recipes_the_benchmarks_read():
 
 
 # ------------------------------------------------------------------------------------- what train resolves
+def test_env_arguments_given_at_their_defaults_find_the_same_preset():
+    """``{"observe_agents": False}`` is navigation's default, so it is the default-observation preset's triple; an
+    argument away from its default (or of another type) is another task, with no preset."""
+    default = find_preset("qmix", "navigation", {})
+    assert default is not None and default.name == "qmix-navigation"
+    assert find_preset("qmix", "navigation", {"observe_agents": False}) is default
+    assert find_preset("qmix", "navigation", {"observe_agents": False, "max_steps": 25}) is default
+    assert find_preset("qmix", "navigation", {"observe_agents": True}).name == "qmix-navigation-observe_agents"
+    assert find_preset("qmix", "navigation", {"max_steps": 30}) is None
+    assert find_preset("qmix", "navigation", {"observe_agents": 0}) is None  # not the bool default
+
+
 def test_defaults_are_the_preset_and_explicit_arguments_win():
     r = resolve_run("mappo", "navigation", {"observe_agents": True}, total_frames=None, seed=0, num_envs=None)
     p = get_preset("mappo-navigation-observe_agents")
