@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime
 import json
 import os
 import platform
@@ -14,16 +15,24 @@ import torch
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
+def cpu_capability() -> str:
+    """The vector instruction set torch's CPU kernels dispatch to here (``"AVX512"``, ``"AVX2"``, ...; the
+    ``ATEN_CPU_CAPABILITY`` environment variable lowers it). A few kernels (softplus, atanh, sigmoid) round the last
+    bit differently under AVX2 and AVX-512, so a continuous-action run (MASAC's ``TanhNormal`` actors) reproduces to
+    the digit only on hosts with the same capability; the README's reproducibility notes give the measurement."""
+    return torch.backends.cpu.get_cpu_capability()
+
+
 def machine() -> str:
-    """CPU model, core count and the versions that matter for the timings."""
+    """CPU model, core count, torch's CPU capability and the versions that matter for the timings."""
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as f:
             cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
     except OSError:
         pass
-    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}, "
-            f"torch {torch.__version__}")
+    return (f"{cpu} ({cpu_capability()}), {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"numpy {np.__version__}, torch {torch.__version__}")
 
 
 def save(name: str, data: dict, md: str | None = None, out: Path = RESULTS) -> Path:
@@ -39,7 +48,10 @@ def save(name: str, data: dict, md: str | None = None, out: Path = RESULTS) -> P
 
 def append_line(path: Path, row: dict, echo: bool = False) -> dict:
     """Append ``row`` as one JSON line to ``path`` (a sweep interrupted keeps what finished); print it too with
-    ``echo``. Returns ``row``."""
+    ``echo``. The line also records the day and :func:`cpu_capability` (unless ``row`` has them), the two things a
+    wall time or a continuous-action score depends on beside the code. Returns the row written."""
+    row = {**row, "date": row.get("date", datetime.date.today().isoformat()),
+           "cpu_capability": row.get("cpu_capability", cpu_capability())}
     line = json.dumps(row)
     if echo:
         print(line, flush=True)

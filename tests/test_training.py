@@ -95,12 +95,15 @@ def test_every_algorithm_trains_on_wrapped_mpe2_simple_spread(algorithm):
         result.eval_return, abs=1e-5)
 
 
-def test_same_seed_same_history():
-    a = marl_trl.train("qmix", env="navigation", seed=3, **TINY)
-    b = marl_trl.train("qmix", env="navigation", seed=3, **TINY)
-    c = marl_trl.train("qmix", env="navigation", seed=4, **TINY)
+@pytest.mark.parametrize(("algorithm", "env_kwargs"), [("qmix", {}), ("masac", {"continuous_actions": True})])
+def test_same_seed_same_history(algorithm, env_kwargs):
+    # MASAC's TanhNormal actors go through softplus/atanh kernels whose last bit depends on the CPU's vector ISA
+    # (README, reproducibility): on one machine a seed still gives the same run, history and weights
+    a, b, c = (marl_trl.train(algorithm, env="navigation", env_kwargs=env_kwargs, seed=seed, **tiny(algorithm))
+               for seed in (3, 3, 4))
     assert strip_timing(a.history) == strip_timing(b.history)
     assert strip_timing(a.history) != strip_timing(c.history)
+    assert all(torch.equal(p, q) for p, q in zip(a.policy.parameters(), b.policy.parameters(), strict=True))
 
 
 def test_resume_continues_the_run(tmp_path):
