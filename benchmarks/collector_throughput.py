@@ -151,7 +151,7 @@ def profile_iteration(iterations: int, seed: int = 0) -> dict:
     """Where a MAPPO iteration on navigation (PPO_FAST) spends its time, summed over iterations 2..N-1."""
     from torchrl.modules import ProbabilisticActor
 
-    import marl_trl.training as training
+    import marl_trl.trainer.training as training
     from envs.core.base import BatchedCore
     from envs.torchrl_env import MultiAgentCoreEnv
     from marl_trl.algorithms.mappo import ComputeAdvantages

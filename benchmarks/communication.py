@@ -11,7 +11,7 @@ per-agent rule beats 0.741 normalized (``benchmarks/decentralised_rules.py``): c
 knowing where the others are heading. Messages can carry that. Every run is
 ``marl_trl.train("mappo", env="navigation", seed=s, total_frames=F, comm=..., comm_rounds=K)`` (the preset
 ``mappo-navigation``'s recipe plus the communication fields); its score is the held-out protocol of
-:func:`marl_trl.evaluation.heldout_evaluation` (2,000 unseen episodes, random and oracle on the same episodes).
+:func:`marl_trl.evaluation.protocol.heldout_evaluation` (2,000 unseen episodes, random and oracle on the same episodes).
 
 Runs are appended to ``benchmarks/results/communication.json`` one at a time; ``communication.md`` is the table.
 ``--picture`` retrains nothing: it reruns a saved TarMAC policy (``--policy``; default
@@ -32,8 +32,8 @@ import torch
 from results_io import RESULTS, machine, save  # benchmarks/ is on sys.path
 
 import marl_trl
-from marl_trl.communication import CommAgentNet
-from marl_trl.stats import aggregate
+from marl_trl.evaluation.stats import aggregate
+from marl_trl.nn.communication import CommAgentNet
 
 NAME = "communication"
 POLICY = RESULTS / "communication_tarmac.pt"
@@ -64,7 +64,7 @@ def table(rows: list[dict], note: str = "") -> str:
              f"torch threads {sorted({r['threads'] for r in rows})}). {note} MAPPO on navigation, default "
              f"observation (agents cannot see each other; best per-agent rule 0.741), the `mappo-navigation` "
              f"preset's recipe plus `comm` / `comm_rounds`. Held-out: 2,000 episodes on seed "
-             f"{marl_trl.evaluation.HELDOUT_SEED}, random and oracle on the same episodes.", "",
+             f"{marl_trl.evaluation.protocol.HELDOUT_SEED}, random and oracle on the same episodes.", "",
              "| variant | frames | seeds | normalized per seed | normalized mean ± std | IQM [95% CI] "
              "| wall s per run (mean / max) |", "|---|---:|---:|---|---:|---:|---:|"]
     keys = sorted({(r["variant"], r["frames"]) for r in rows}, key=lambda k: (k[1], k[0]))
@@ -79,7 +79,7 @@ def table(rows: list[dict], note: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
-def picture(policy_path=POLICY, episode_seed: int = marl_trl.evaluation.HELDOUT_SEED) -> None:
+def picture(policy_path=POLICY, episode_seed: int = marl_trl.evaluation.protocol.HELDOUT_SEED) -> None:
     """Rerun a saved TarMAC policy on one held-out episode; draw the paths and the attention of every step."""
     import matplotlib
 

@@ -2,7 +2,7 @@
 
 With the default observation an agent sees its own position and the landmarks, never the other agents, so any
 policy is a per-agent rule ``landmark = f_i(own position, landmarks)``. This script scores a family of such rules on
-the numpy core (normalized score against the random and oracle baselines of :mod:`marl_trl.baselines`):
+the numpy core (normalized score against the random and oracle baselines of :mod:`marl_trl.evaluation.baselines`):
 
 - ``nearest``: every agent heads for its nearest landmark (collisions of choices are not resolved);
 - ``convention``: agent i heads for landmark i (the baseline named in the issue, ~0.70);
@@ -23,7 +23,7 @@ import numpy as np
 from results_io import machine, save  # benchmarks/ is on sys.path
 
 from envs.core.navigation import MOVES, Navigation
-from marl_trl.baselines import baseline_returns, normalized_score
+from marl_trl.evaluation.baselines import baseline_returns, normalized_score
 
 BIASES = (0.5, 1.0, 1.5, 2.0, 3.0)
 

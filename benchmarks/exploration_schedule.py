@@ -15,7 +15,7 @@ from results_io import machine, save  # benchmarks/ is on sys.path
 from torchrl.data import Categorical
 from torchrl.modules import EGreedyModule
 
-from marl_trl.algorithms.parts import advance_schedule
+from marl_trl.algorithms.base import advance_schedule
 
 
 def per_frame_us(step, frames: int) -> float:

@@ -27,7 +27,7 @@ from results_io import machine, save
 import envs
 import marl_trl
 from marl_trl.algorithms import build, default_config
-from marl_trl.algorithms.parts import sum_losses
+from marl_trl.algorithms.base import sum_losses
 
 ENV_KWARGS = {"observe_agents": True}
 

@@ -28,7 +28,7 @@ import marl_trl
 from marl_trl.algorithms.groups import group_module
 from marl_trl.algorithms.registry import group_policy_from_checkpoint
 from marl_trl.presets import RECIPES
-from marl_trl.selfplay import CATCH_REWARD, play_match
+from marl_trl.selfplay.league_play import CATCH_REWARD, play_match
 
 
 def catches(adversaries, prey, env, seed: int) -> float:

@@ -48,7 +48,7 @@ from tensordict import TensorDict
 import envs
 from envs.core.matrix import TwoStepGame, resolve_payoff
 from marl_trl.algorithms import build
-from marl_trl.offline import fit_offline, uniform_data
+from marl_trl.trainer.offline import fit_offline, uniform_data
 
 RESULTS = Path(__file__).resolve().parent / "results"
 GROUP = "agents"

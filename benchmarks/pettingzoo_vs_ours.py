@@ -7,8 +7,8 @@ frames and the same seed; ours collects the 2,400 frames as 96 envs x 25 steps, 
 unbatched env) as 2,400 serial steps (96 episodes). Evaluation: greedy, 100 episodes, eval seed 123 (ours: a separate
 batched eval env; the wrapped env: the training env itself, reseeded, after training, since ``marl_trl.train`` has no
 eval env for an ``EnvBase`` it is handed). For context, the random/oracle returns of
-``marl_trl.baselines.baseline_returns("simple_spread")`` (on our env) and a random-policy return on the wrapped env
-(reward parity of the two implementations).
+``marl_trl.evaluation.baselines.baseline_returns("simple_spread")`` (on our env) and a random-policy return on the
+wrapped env (reward parity of the two implementations).
 
     python benchmarks/pettingzoo_vs_ours.py                      # 31,200 frames (13 batches), seeds 0 1 2
     python benchmarks/pettingzoo_vs_ours.py --frames 24000 --seeds 1
@@ -29,7 +29,7 @@ import torch
 from results_io import machine, save  # benchmarks/ is on sys.path
 
 import marl_trl
-from marl_trl.evaluation import episode_returns
+from marl_trl.evaluation.protocol import episode_returns
 from marl_trl.presets import RECIPES
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -125,7 +125,7 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore", message=".*PettingZoo.*")
-    baselines = marl_trl.baselines.baseline_returns("simple_spread")
+    baselines = marl_trl.evaluation.baselines.baseline_returns("simple_spread")
     all_runs = []
     for seed in args.seeds:
         runs = {}

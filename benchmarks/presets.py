@@ -9,7 +9,7 @@ nothing else (and a ``when`` preset's fields, e.g. ``comm="commnet"``): the defa
 Its final evaluation is the held-out protocol of :func:`marl_trl.evaluation.heldout_evaluation`: 2,000 episodes on a
 seed no training or periodic evaluation uses, one per env row, with the random and oracle policies run on the same
 episodes (a paired normalized score). Over seeds: mean ± std, the interquartile mean and a 95% stratified-bootstrap
-interval (:mod:`marl_trl.stats`).
+interval (:mod:`marl_trl.evaluation.stats`).
 
 Runs are appended to ``benchmarks/results/presets.json`` one at a time (an interrupted sweep keeps what finished);
 ``presets.md`` is the table. Two sweeps may run side by side (``--threads 1 --out <part>`` each, then ``--table
@@ -27,8 +27,8 @@ import torch
 from results_io import RESULTS, machine, save  # benchmarks/ is on sys.path
 
 import marl_trl
+from marl_trl.evaluation.stats import aggregate
 from marl_trl.presets import PRESETS, get_preset
-from marl_trl.stats import aggregate
 
 NAME = "presets"
 
@@ -54,7 +54,7 @@ def table(rows: list[dict], note: str = "") -> str:
     lines = [f"Command: `python benchmarks/presets.py --only <preset> --seeds 0 1 2 3 4` ({machine()}; torch threads "
              f"{threads}). {note} Every run is "
              f"`marl_trl.train(algorithm, env=..., env_kwargs=..., seed=s)` with nothing else (its preset). Held-out "
-             f"evaluation: 2,000 episodes on seed {marl_trl.evaluation.HELDOUT_SEED} "
+             f"evaluation: 2,000 episodes on seed {marl_trl.evaluation.protocol.HELDOUT_SEED} "
              f"(training used seeds 0-4, periodic "
              f"evaluations seed 123), random and oracle run on the same episodes; normalized = paired score. "
              f"IQM and its 95% stratified-bootstrap interval (2,000 resamples) over seeds.", "",

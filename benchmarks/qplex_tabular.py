@@ -2,7 +2,7 @@
 structure can fit, without replay noise, network generalisation or TD targets in the way.
 
 Each seed fits ``Q_tot = QPLEXMixer(Q_1(u_1), Q_2(u_2))`` (free 2 x 3 utility tables, the mixer of
-``marl_trl.mixers``, a constant state) to the 9 payoff entries by full-batch least squares with Adam, then reports
+``marl_trl.nn.mixers``, a constant state) to the 9 payoff entries by full-batch least squares with Adam, then reports
 the agents' greedy joint action, the final loss, the transformation weights ``w_i`` and the largest ``λ_i``.
 ``--stop-gradient`` on / off compares QPLEX's code (advantages detached under λ) with the gradient through λ.
 
@@ -22,7 +22,7 @@ import torch
 from results_io import RESULTS, append_line, machine  # benchmarks/ is on sys.path
 
 from envs.core.matrix import resolve_payoff
-from marl_trl.mixers import QPLEXMixer
+from marl_trl.nn.mixers import QPLEXMixer
 
 
 def fit(payoff: torch.Tensor, seed: int, steps: int, lr: float, embed: int, heads: int, stop_gradient: bool) -> dict:

@@ -29,9 +29,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 import marl_trl
 from marl_trl.algorithms.groups import make_fixed_policy
-from marl_trl.evaluation import episode_returns
-from marl_trl.payoff import CATCH_REWARD  # simple_tag: +10 per adversary/prey contact per step
+from marl_trl.evaluation.protocol import episode_returns
 from marl_trl.presets import RECIPES
+from marl_trl.selfplay.payoff import CATCH_REWARD  # simple_tag: +10 per adversary/prey contact per step
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CURVES = RESULTS / "actor_critic_curves"
@@ -187,9 +187,9 @@ def _pm(ms, digits: int = 2) -> str:
 
 
 def markdown(summary: list[dict], command: str) -> str:
-    nav = marl_trl.baselines.baseline_returns("navigation")
-    navc = marl_trl.baselines.baseline_returns("navigation", continuous_actions=True)
-    spread = marl_trl.baselines.baseline_returns("simple_spread")
+    nav = marl_trl.evaluation.baselines.baseline_returns("navigation")
+    navc = marl_trl.evaluation.baselines.baseline_returns("navigation", continuous_actions=True)
+    spread = marl_trl.evaluation.baselines.baseline_returns("simple_spread")
     lines = [f"Command: `{command}` (2-core CPU shared with other jobs, torch threads 1). Final greedy eval: 200 "
              f"episodes, eval seed 123. Normalized score: 0 = random, 1 = oracle. Baseline returns (1000 episodes): "
              f"navigation random {nav['random']:.1f} / oracle {nav['oracle']:.1f}; continuous {navc['random']:.1f} / "

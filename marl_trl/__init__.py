@@ -10,7 +10,7 @@ True
 
 from __future__ import annotations
 
-from . import algorithms, baselines
+from . import algorithms
 from .algorithms import build, default_config, list_algorithms
 from .environments import (
                            cap_episodes,
@@ -21,11 +21,12 @@ from .environments import (
                            mpe2_module,
                            wrap_pettingzoo,
 )
-from .evaluation import evaluate, heldout_evaluation
+from .evaluation import baselines
+from .evaluation.protocol import evaluate, heldout_evaluation
+from .nn.recurrent import recurrent_env
 from .presets import list_presets
-from .recurrent import recurrent_env
-from .selfplay import LeagueResult, league
-from .training import TrainResult, train
+from .selfplay.league_play import LeagueResult, league
+from .trainer.training import TrainResult, train
 
 __all__ = ["LeagueResult", "TrainResult", "algorithms", "baselines", "build", "cap_episodes", "default_config",
            "default_group_map", "episode_limit", "evaluate", "heldout_evaluation", "league", "list_presets",

@@ -9,9 +9,9 @@ schedule, counters, the history, the RNG states (torch's, and the env's through 
 with ``keep_best``, the policy of its best periodic evaluation (what :func:`marl_trl.evaluate` of the checkpoint
 plays; ``resume`` continues from the last networks).
 
-:class:`RunState` is what a run carries from one iteration to the next; :meth:`RunState.state_dict` and
-:meth:`RunState.restore` are the two directions between it and a checkpoint. Nothing here builds algorithms (that
-is :mod:`marl_trl.algorithms.registry`, which reads checkpoints through this module).
+What a run carries between iterations, and writes into and restores from a checkpoint, is
+:class:`marl_trl.trainer.state.RunState`. Nothing here builds algorithms (that is :mod:`marl_trl.algorithms.registry`,
+which reads checkpoints through this module).
 """
 
 from __future__ import annotations
@@ -21,17 +21,14 @@ import os
 import pickle
 import zipfile
 from pathlib import Path
-from typing import Any
 
 import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
-from torchrl.envs.batched_envs import BatchedEnvBase
 
-from .environments import group_map, innermost
-from .selection import BestPolicy
+from .environments import group_map
 
-__all__ = ["FORMAT", "POLICY_PLACEHOLDER", "VERSION", "RunState", "checkpointable_plan", "config_dict", "env_signature",
+__all__ = ["FORMAT", "POLICY_PLACEHOLDER", "VERSION", "checkpointable_plan", "config_dict", "env_signature",
            "load_checkpoint", "load_losses", "save_checkpoint"]
 
 FORMAT = "marl-trl-checkpoint"
@@ -131,104 +128,3 @@ def load_losses(parts, ckpt: dict, path="checkpoint") -> None:
             raise ValueError(f"checkpoint {path}: the stored networks of {ckpt['algorithm']!r} (group {g!r}) do not "
                              f"fit the ones its config builds now (written by another marl-trl version or config?): "
                              f"{problem}.")
-
-
-def _env_method(env: EnvBase, name: str):
-    """``env.<name>`` where the env has it, else ``None``. A ``SerialEnv``/``ParallelEnv`` forwards attribute lookups
-    to its workers (one result each, and only while started), so its workers' generators are not checkpointed."""
-    if isinstance(innermost(env), BatchedEnvBase):
-        return None
-    return getattr(env, name, None)
-
-
-@dataclasses.dataclass
-class RunState:
-    """A training run between two iterations: what it trains, on what, and how far it got.
-
-    Attributes:
-        algorithm: the registry name.
-        config: the validated config.
-        parts: the ``AlgorithmParts`` (losses, policies, exploration, target updater).
-        optimizer: the optimiser over ``parts``.
-        env: the training env (its layout and, through ``rng_state``/``set_rng_state``, its generator).
-        env_name: the registered env name, or ``None`` for a given ``EnvBase``.
-        env_kwargs: the registered env's arguments.
-        seed: the run's seed.
-        num_envs: the training env's batch size.
-        buffer: the replay buffer (off-policy), else ``None``.
-        frames: env frames collected so far.
-        iteration: iterations done so far.
-        history: one record per iteration.
-        max_episode_steps: the episode cap the run was given (``None``: the env's own limit).
-        best: the policy of the best periodic evaluation (:class:`~marl_trl.selection.BestPolicy`) of a run with
-            ``keep_best``, else ``None``.
-    """
-
-    algorithm: str
-    config: Any
-    parts: Any
-    optimizer: torch.optim.Optimizer
-    env: EnvBase
-    env_name: str | None
-    env_kwargs: dict
-    seed: int
-    num_envs: int
-    buffer: Any | None = None
-    frames: int = 0
-    iteration: int = 0
-    history: list = dataclasses.field(default_factory=list)
-    max_episode_steps: int | None = None
-    best: BestPolicy | None = None
-
-    def state_dict(self) -> dict:
-        """The checkpoint of this run (plain values and tensors only)."""
-        parts = self.parts
-        rng_state = _env_method(self.env, "rng_state")
-        state = {
-            "algorithm": self.algorithm,
-            "config": config_dict(self.config),
-            "env_name": self.env_name,
-            "env_kwargs": dict(self.env_kwargs),
-            "env_signature": env_signature(self.env),
-            "seed": self.seed,
-            "num_envs": self.num_envs,
-            "max_episode_steps": self.max_episode_steps,
-            "frames": self.frames,
-            "iteration": self.iteration,
-            "history": self.history,
-            "losses": {g: loss.state_dict() for g, loss in parts.losses().items()},
-            "optimizer": self.optimizer.state_dict(),
-            "exploration": parts.exploration_module.state_dict() if parts.exploration_module is not None else {},
-            "target_counter": getattr(parts.target_updater, "counter", None),
-            "torch_rng": torch.get_rng_state(),
-            "env_rng": rng_state() if callable(rng_state) else None,
-            "best": self.best.state_dict() if self.best is not None else None,
-        }
-        if self.buffer is not None and len(self.buffer):
-            state["buffer"] = self.buffer.state_dict()
-        return state
-
-    def save(self, path: str | os.PathLike) -> Path:
-        return save_checkpoint(path, self.state_dict())
-
-    def restore(self, ckpt: dict, path="checkpoint") -> None:
-        """Continue from ``ckpt``: counters, history, networks, optimiser, schedules, RNGs, replay buffer."""
-        if env_signature(self.env) != ckpt["env_signature"]:
-            raise ValueError(f"checkpoint {path} was trained on an env with layout {ckpt['env_signature']}, "
-                             f"but this env has {env_signature(self.env)}.")
-        self.frames, self.iteration, self.history = ckpt["frames"], ckpt["iteration"], list(ckpt["history"])
-        parts = self.parts
-        load_losses(parts, ckpt, path)
-        self.optimizer.load_state_dict(ckpt["optimizer"])
-        if parts.exploration_module is not None and ckpt["exploration"]:
-            parts.exploration_module.load_state_dict(ckpt["exploration"])
-        if ckpt.get("target_counter") is not None and hasattr(parts.target_updater, "counter"):
-            parts.target_updater.counter = ckpt["target_counter"]
-        torch.set_rng_state(ckpt["torch_rng"])
-        set_rng_state = _env_method(self.env, "set_rng_state")
-        if ckpt.get("env_rng") is not None and callable(set_rng_state):
-            set_rng_state(ckpt["env_rng"])
-        if self.buffer is not None and "buffer" in ckpt:
-            self.buffer.load_state_dict(ckpt["buffer"])
-        if self.best is not None and ckpt.get("best") is not None:  # a run that keeps its best goes on doing so
-            self.best = BestPolicy.from_state_dict(ckpt["best"])

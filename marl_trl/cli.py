@@ -128,7 +128,7 @@ def _run(args: argparse.Namespace) -> int:
             print(name)
         return 0
     if args.command == "algorithms":
-        from marl_trl.algorithms import get_spec
+        from .algorithms import get_spec
 
         for name in marl_trl.list_algorithms():
             s = get_spec(name)
@@ -164,7 +164,7 @@ def _run(args: argparse.Namespace) -> int:
         print(json.dumps(out.checks, indent=2))
         return 0
     if args.command == "demo":
-        from marl_trl.demo import run_demo
+        from .demo import run_demo
 
         run_demo(frames=args.frames, log_dir=args.log_dir)
         return 0

@@ -34,7 +34,7 @@ OPTIMIZERS = ("adam", "rmsprop")
 LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
 #: per-agent network kinds (``agent_net``): feed-forward or pymarl's recurrent agent
 AGENT_NETS = ("mlp", "gru")
-#: learned communication between a group's agents (``comm``): none, CommNet or TarMAC (:mod:`marl_trl.communication`)
+#: learned communication between a group's agents (``comm``): none, CommNet or TarMAC (:mod:`marl_trl.nn.communication`)
 COMM_CHOICES = (None, "commnet", "tarmac")
 
 
@@ -133,7 +133,7 @@ class RecurrentFields:
     """The agent-network fields the configs with recurrent agents share (their checks: :meth:`check_recurrence`)."""
 
     # per-agent network: "mlp" (feed-forward, hidden_sizes) or "gru" (pymarl's recurrent agent: a linear layer of
-    # gru_hidden units, a GRU cell, a linear head; marl_trl.models.MultiAgentGRU). A GRU run learns from sequences.
+    # gru_hidden units, a GRU cell, a linear head; marl_trl.nn.MultiAgentGRU). A GRU run learns from sequences.
     agent_net: str = "mlp"
     gru_hidden: int = 64  # GRU state size (and its input layer's width)
     # GRU only: steps per learnt sequence; None = the env's episode limit (whole episodes when they are synchronised
@@ -154,7 +154,7 @@ class CommFields:
     """The learned-communication fields of the configs whose agents may talk (checks: :meth:`check_comm`)."""
 
     # None (no messages), "commnet" (the mean of the others' hidden states) or "tarmac" (signed messages, attention
-    # by each receiver): marl_trl.communication.CommAgentNet in the actors (MAPPO/IPPO) or Q-networks (value family)
+    # by each receiver): marl_trl.nn.communication.CommAgentNet in the actors (MAPPO/IPPO) or Q-networks (value family)
     comm: str | None = None
     comm_rounds: int = 1  # communication rounds per step
     comm_key_dim: int = 16  # TarMAC's signature / query size

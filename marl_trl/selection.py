@@ -80,7 +80,7 @@ class BestPolicy:
 
 
 def selection_key(parts, env) -> str:
-    """The entry of an evaluation's result (:func:`marl_trl.evaluation.evaluate_policy`) that ``keep_best``
+    """The entry of an evaluation's result (:func:`marl_trl.evaluation.protocol.evaluate_policy`) that ``keep_best``
     compares: ``"mean"`` on an env of one group, ``"mean/<group>"`` of the one group that trains on an env of several
     (the others held to fixed policies: ``train({"agents": "mappo", "adversaries": "random"}, ...)``). When several
     groups train against each other "best" has no single meaning: a ``ValueError``."""

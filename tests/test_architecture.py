@@ -27,7 +27,7 @@ def test_no_module_of_marl_trl_passes_400_lines():
 
 
 def test_train_reads_on_a_screen_or_two():
-    tree = ast.parse((ROOT / "marl_trl" / "training.py").read_text())
+    tree = ast.parse((ROOT / "marl_trl" / "trainer" / "training.py").read_text())
     train = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "train")
     body = train.body[1:] if isinstance(train.body[0], ast.Expr) else train.body  # without the docstring
     lines = body[-1].end_lineno - body[0].lineno + 1

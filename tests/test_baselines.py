@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 from scipy.optimize import linear_sum_assignment
 
 import marl_trl
-from marl_trl.baselines import assign, baseline_returns, make_policy, normalized_score
-from marl_trl.evaluation import episode_returns
+from marl_trl.evaluation.baselines import assign, baseline_returns, make_policy, normalized_score
+from marl_trl.evaluation.protocol import episode_returns
 
 
 @settings(max_examples=30, deadline=None)

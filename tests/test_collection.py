@@ -17,10 +17,10 @@ import envs
 import marl_trl
 from marl_trl.algorithms import build, default_config
 from marl_trl.checkpoint import load_checkpoint
-from marl_trl.collection import WORKER_KEY, WorkerEnv, WorkerReturns, check_backend, make_collection
 from marl_trl.compat import torchrl_version
-from marl_trl.episodes import RunningReturns
-from marl_trl.training import TIMING_KEYS
+from marl_trl.evaluation.episodes import RunningReturns
+from marl_trl.trainer.collection import WORKER_KEY, WorkerEnv, WorkerReturns, check_backend, make_collection
+from marl_trl.trainer.training import TIMING_KEYS
 
 #: multi-process and Ray runs are bounded in time: a hang fails the test instead of the CI job
 pytestmark = pytest.mark.timeout(300)

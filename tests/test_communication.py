@@ -11,8 +11,8 @@ import envs
 import marl_trl
 from marl_trl.algorithms import build
 from marl_trl.checkpoint import load_checkpoint
-from marl_trl.communication import CommAgentNet, CommNet, TarMAC, neighbours
-from marl_trl.models import AgentNet
+from marl_trl.nn import AgentNet
+from marl_trl.nn.communication import CommAgentNet, CommNet, TarMAC, neighbours
 
 
 def trained(module):

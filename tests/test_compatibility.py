@@ -174,7 +174,7 @@ def test_the_default_cap_is_the_envs_own_limit_else_1000_steps():
     assert marl_trl.episode_limit(endless) == 1000
     env = _endless_vmas()
     with pytest.warns(UserWarning, match="declares no episode limit"):
-        out = marl_trl.evaluate(marl_trl.baselines.make_policy("random", env), env=env, episodes=4, seed=1,
+        out = marl_trl.evaluate(marl_trl.evaluation.baselines.make_policy("random", env), env=env, episodes=4, seed=1,
                                 max_episode_steps=15)
     assert out["episodes"] == 4
 

@@ -16,9 +16,9 @@ import envs
 import marl_trl
 from marl_trl.algorithms.groups import OpponentPool, make_fixed_policy
 from marl_trl.algorithms.registry import group_policy_from_checkpoint
-from marl_trl.payoff import forgetting_checks, payoff_matrix
-from marl_trl.ratings import ELO_BASE, elo_ratings, pfsp_weights
-from marl_trl.selfplay import tag_outcome
+from marl_trl.selfplay.league_play import tag_outcome
+from marl_trl.selfplay.payoff import forgetting_checks, payoff_matrix
+from marl_trl.selfplay.ratings import ELO_BASE, elo_ratings, pfsp_weights
 
 
 # ------------------------------------------------------------------------------------------------ ratings
@@ -134,7 +134,7 @@ def test_a_tiny_league_trains_rates_reports_and_resumes_as_a_whole(tmp_path, cap
                 + [a for k, v in TINY.items() for a in ("--set", f"{k}={v}")])
     printed = capsys.readouterr().out
     assert code == 0 and "| adversaries-main-g1 (" in printed and '"final_prey_improves"' in printed
-    out = marl_trl.selfplay.LeagueResult(**json.loads((tmp_path / "league.json").read_text()))
+    out = marl_trl.selfplay.league_play.LeagueResult(**json.loads((tmp_path / "league.json").read_text()))
     assert sorted(out.entries) == sorted(
         [f"{g}-{r}" for g in ("adversaries", "agents") for r in ("random", "main-g0", "main-g1", "exploiter-g1")])
     assert len(out.payoff) == 16 and len(out.ratings_history) == 3  # 4 x 4 match-ups; random, g0, g1

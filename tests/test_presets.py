@@ -15,13 +15,13 @@ from scipy.stats import trim_mean
 
 import marl_trl
 from marl_trl.algorithms import default_config, get_spec
-from marl_trl.baselines import baseline_returns, make_policy
 from marl_trl.cli import main as cli_main
-from marl_trl.episodes import episode_returns
-from marl_trl.evaluation import HELDOUT_EPISODES, HELDOUT_SEED, heldout_evaluation
+from marl_trl.evaluation.baselines import baseline_returns, make_policy
+from marl_trl.evaluation.episodes import episode_returns
+from marl_trl.evaluation.protocol import HELDOUT_EPISODES, HELDOUT_SEED, heldout_evaluation
+from marl_trl.evaluation.stats import aggregate, iqm, stratified_bootstrap_ci
 from marl_trl.presets import PRESETS, RECIPES, RUN_SETTINGS, find_preset, get_preset
-from marl_trl.runsettings import DEFAULT_NUM_ENVS, DEFAULT_TOTAL_FRAMES, resolve_run
-from marl_trl.stats import aggregate, iqm, stratified_bootstrap_ci
+from marl_trl.trainer.settings import DEFAULT_NUM_ENVS, DEFAULT_TOTAL_FRAMES, resolve_run
 
 
 # ----------------------------------------------------------------------------------------------- the table
@@ -137,7 +137,7 @@ def test_bad_presets_are_refused_with_the_valid_choices():
 
 
 def test_train_runs_the_preset_and_says_so(caplog):
-    with caplog.at_level("INFO", logger="marl_trl.training"):
+    with caplog.at_level("INFO", logger="marl_trl.trainer.training"):
         result = marl_trl.train("mappo", env="navigation", env_kwargs={"observe_agents": True}, total_frames=2400,
                                 eval_episodes=4, heldout_episodes=32, progress=False, logger=None)
     p = get_preset("mappo-navigation-observe_agents")

@@ -16,8 +16,8 @@ import envs
 import marl_trl
 from marl_trl.algorithms import build
 from marl_trl.checkpoint import load_checkpoint
-from marl_trl.models import MultiAgentGRU
-from marl_trl.recurrent import MultiAgentGRUModule, SequenceChunks, recurrent_env, set_recurrent_mode
+from marl_trl.nn import MultiAgentGRU
+from marl_trl.nn.recurrent import MultiAgentGRUModule, SequenceChunks, recurrent_env, set_recurrent_mode
 
 
 def gru_policy(n_agents=2, d=2, hidden=8, seed=0, share_params=True):

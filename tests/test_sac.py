@@ -13,7 +13,7 @@ import envs
 import marl_trl
 from marl_trl.algorithms import build
 from marl_trl.algorithms.masac import JointDiscreteSACLoss, JointSACLoss
-from marl_trl.training import TIMING_KEYS
+from marl_trl.trainer.training import TIMING_KEYS
 
 
 def _batch(parts, env, steps=3):

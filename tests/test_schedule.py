@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from torchrl.data import Bounded, Categorical
 from torchrl.modules import AdditiveGaussianModule, EGreedyModule, OrnsteinUhlenbeckProcessModule
 
-from marl_trl.algorithms.parts import ScheduleGroup, advance_schedule
+from marl_trl.algorithms.base import ScheduleGroup, advance_schedule
 
 
 def _modules():

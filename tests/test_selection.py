@@ -12,9 +12,9 @@ from tensordict.nn import TensorDictModule
 
 import marl_trl
 from marl_trl.checkpoint import load_checkpoint
-from marl_trl.runsettings import resolve_run
 from marl_trl.selection import BestPolicy
-from marl_trl.training import TIMING_KEYS
+from marl_trl.trainer.settings import resolve_run
+from marl_trl.trainer.training import TIMING_KEYS
 
 EVAL_EPISODES, HELDOUT = 20, 100
 RUN = dict(total_frames=1200, num_envs=20, frames_per_batch=100, batch_size=32, buffer_size=2000, updates_per_batch=4,
@@ -64,7 +64,7 @@ def test_the_checkpoint_plays_the_kept_policy_and_a_resume_goes_on_keeping(runs)
     best, _ = runs
     ckpt = load_checkpoint(best.checkpoint)
     assert ckpt["best"]["frames"] == best.selected_frames and ckpt["frames"] == RUN["total_frames"]
-    held = marl_trl.evaluate(best.checkpoint, episodes=HELDOUT, seed=marl_trl.evaluation.HELDOUT_SEED)
+    held = marl_trl.evaluate(best.checkpoint, episodes=HELDOUT, seed=marl_trl.evaluation.protocol.HELDOUT_SEED)
     assert held["mean"] == pytest.approx(best.eval_return, abs=1e-5)
     resumed = marl_trl.train("vdn", resume=best.checkpoint, total_frames=1800, eval_every=100,
                              eval_episodes=EVAL_EPISODES, heldout_episodes=HELDOUT, progress=False, logger=None)

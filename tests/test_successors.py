@@ -15,8 +15,8 @@ import envs
 import marl_trl
 from marl_trl.algorithms import build
 from marl_trl.checkpoint import load_checkpoint
-from marl_trl.mixers import QPLEXMixer
-from marl_trl.recurrent import recurrent_env
+from marl_trl.nn.mixers import QPLEXMixer
+from marl_trl.nn.recurrent import recurrent_env
 
 SUCCESSORS = ("cw_qmix", "ow_qmix", "qplex", "qtran")
 

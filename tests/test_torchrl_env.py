@@ -119,7 +119,7 @@ def test_curriculum_through_the_torchrl_and_pettingzoo_faces():
 
 def test_collector_with_random_policy():
     env = marl_trl.make_env("navigation", num_envs=4, seed=0)
-    policy = marl_trl.baselines.make_policy("random", env)
+    policy = marl_trl.evaluation.baselines.make_policy("random", env)
     collector = Collector(env, policy, frames_per_batch=40, total_frames=120, auto_register_policy_transforms=False)
     shapes = [batch.shape for batch in collector]
     collector.shutdown()

@@ -17,8 +17,8 @@ import torch
 
 import marl_trl
 from marl_trl.checkpoint import load_checkpoint
-from marl_trl.evaluation import HELDOUT_EPISODES, HELDOUT_SEED
-from marl_trl.training import TIMING_KEYS
+from marl_trl.evaluation.protocol import HELDOUT_EPISODES, HELDOUT_SEED
+from marl_trl.trainer.training import TIMING_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(total_frames=200, num_envs=10, frames_per_batch=100, batch_size=16, buffer_size=1000,
@@ -72,7 +72,7 @@ def test_every_algorithm_trains_two_iterations_on_navigation(algorithm, tmp_path
     again = marl_trl.evaluate(result.policy, env="navigation", episodes=held["episodes"], seed=held["seed"])
     assert again["mean"] == pytest.approx(result.eval_return, abs=1e-5)
     assert result.normalized_score == pytest.approx(again["normalized_score"], abs=1e-6)
-    base = marl_trl.baselines.baseline_returns("navigation", HELDOUT_EPISODES, HELDOUT_SEED)
+    base = marl_trl.evaluation.baselines.baseline_returns("navigation", HELDOUT_EPISODES, HELDOUT_SEED)
     assert (held["random"], held["oracle"]) == (base["random"], base["oracle"])
     assert result.normalized_score == pytest.approx((held["mean"] - base["random"]) / (base["oracle"] - base["random"]))
     assert (tmp_path / "checkpoint.pt").is_file() and (tmp_path / "learning_curve.png").is_file()
@@ -148,7 +148,7 @@ def test_nonsense_hyperparameters_fail_before_training(overrides, match):
 
 
 def test_total_frames_round_up_to_whole_batches_and_say_so(caplog):
-    with caplog.at_level("INFO", logger="marl_trl.training"):
+    with caplog.at_level("INFO", logger="marl_trl.trainer.training"):
         result = marl_trl.train("iql", env="navigation", **{**TINY, "total_frames": 150})
     assert [h["frames"] for h in result.history] == [100, 200]
     assert [r.getMessage() for r in caplog.records] == [
@@ -351,7 +351,7 @@ def test_lr_end_must_be_a_finite_non_negative_number(bad):
 def test_warm_up_batches_get_their_own_number_of_updates(monkeypatch):
     """The batches within the first ``warmup_frames`` frames take ``warmup_updates_per_batch`` gradient steps, the
     later ones ``updates_per_batch``; bad warm-up settings are refused before training."""
-    import marl_trl.updates as updates
+    import marl_trl.trainer.updates as updates
 
     steps, real = [], updates._gradient_step
     monkeypatch.setattr(updates, "_gradient_step", lambda run, sample, totals: (steps.append(run.frames),

@@ -19,7 +19,7 @@ import torch
 
 import envs
 from marl_trl.algorithms import build
-from marl_trl.offline import fit_offline, uniform_data
+from marl_trl.trainer.offline import fit_offline, uniform_data
 
 EPISODES = 1_000
 UPDATES = 200

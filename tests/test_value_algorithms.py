@@ -96,7 +96,7 @@ def test_loss_is_finite_and_reaches_every_parameter(name):
 def test_two_layer_hypernetworks_keep_qmix_monotonic_and_learn(name):
     """``hypernet_layers=2``: the mixer's weight hypernetworks get a hidden layer; Q_tot stays non-decreasing in every
     agent's utility (its gradient w.r.t. them is >= 0 in any state) and the hidden layers get gradients."""
-    from marl_trl.mixers import DeepHyperQMixer
+    from marl_trl.nn.mixers import DeepHyperQMixer
 
     torch.manual_seed(0)
     mixer = DeepHyperQMixer(state_shape=(12,), mixing_embed_dim=4, n_agents=3, hypernet_embed=16, device="cpu")

@@ -10,7 +10,7 @@ import envs
 import marl_trl
 from marl_trl.algorithms import build
 from marl_trl.checkpoint import load_checkpoint
-from marl_trl.recurrent import recurrent_env
+from marl_trl.nn.recurrent import recurrent_env
 
 
 def collected(parts, name="two_step", num_envs=8, steps=4, seed=0):

@@ -13,11 +13,11 @@
  'vdn']
 """
 
-from ..models import AgentIdEncoder, AgentNet, CentralNet, GumbelSoftmaxAction
+from ..nn import AgentIdEncoder, AgentNet, CentralNet, GumbelSoftmaxAction
+from .base import AlgorithmParts, AlgorithmSpec, action_space_of, make_optimizer, sum_losses
 from .groups import FIXED_POLICIES, is_fixed, make_fixed_policy
 from .maddpg import DDPGConfig, build_iddpg, build_maddpg
 from .mappo import PPOConfig, build_ippo, build_mappo
-from .parts import AlgorithmParts, AlgorithmSpec, action_space_of, make_optimizer, sum_losses
 from .registry import (
     ALGORITHMS,
     build,

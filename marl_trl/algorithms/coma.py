@@ -1,7 +1,7 @@
 """COMA (Foerster et al. 2018): decentralised stochastic actors trained with a counterfactual baseline from one
 centralised critic.
 
-The critic (:class:`~marl_trl.models.CounterfactualCritic`) gives, for each agent ``a``, the values of all of
+The critic (:class:`~marl_trl.nn.CounterfactualCritic`) gives, for each agent ``a``, the values of all of
 ``a``'s actions given the state and the other agents' actions, ``Q(s, u_−a, ·)``. Agent ``a``'s advantage is its
 taken action's value minus the value of its own policy's average action, the others held fixed:
 
@@ -54,11 +54,11 @@ from torchrl.objectives.value.functional import vec_td_lambda_return_estimate
 
 from ..config import LOSS_FUNCTIONS, ConfigBase, RecurrentFields
 from ..environments import group_map
-from ..models import CounterfactualCritic
-from ..recurrent import SequenceChunks
+from ..nn import CounterfactualCritic
+from ..nn.recurrent import SequenceChunks
 from ..transforms import StandardiseRewards, TeamReward
+from .base import AlgorithmParts, AlgorithmSpec, Chain
 from .mappo import make_ppo_actor
-from .parts import AlgorithmParts, AlgorithmSpec, Chain
 from .value import make_target_updater
 
 __all__ = ["SPECS", "COMAConfig", "COMALoss", "build_coma"]
@@ -133,7 +133,7 @@ class COMALoss(LossModule):
 
     Args:
         actor_network: the group's stochastic actor (a ``ProbabilisticActor`` over ``Categorical`` logits).
-        critic_network: a ``TensorDictModule`` of a :class:`~marl_trl.models.CounterfactualCritic` reading the
+        critic_network: a ``TensorDictModule`` of a :class:`~marl_trl.nn.CounterfactualCritic` reading the
             state and the group's actions, writing ``Q(s, u_−a, ·)`` ``[*B, n, A]``.
         gamma, lmbda: discount and λ of the critic's TD(λ) targets.
         entropy_coeff: weight of the entropy bonus; critic_coeff: weight of the critic loss.

@@ -22,7 +22,7 @@ from torchrl.envs import EnvBase
 
 from ..checkpoint import POLICY_PLACEHOLDER, checkpointable_plan
 from ..environments import group_map
-from ..models import RandomActions
+from ..nn import RandomActions
 
 __all__ = ["FIXED_POLICIES", "POLICY_PLACEHOLDER", "OpponentPool", "PlanEntry", "check_group_algorithms",
            "checkpointable_plan", "group_module", "group_plan", "is_fixed", "make_fixed_policy"]

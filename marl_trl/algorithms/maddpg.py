@@ -69,10 +69,10 @@ from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModu
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from ..config import LOSS_FUNCTIONS, ConfigBase
-from ..models import CentralNet, GumbelSoftmaxAction, OneHotActions
+from ..nn import CentralNet, GumbelSoftmaxAction, OneHotActions
 from ..transforms import GroupDoneFlags
+from .base import AlgorithmParts, AlgorithmSpec, ScheduleGroup, UpdaterGroup, action_space_of, agent_net
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
-from .parts import AlgorithmParts, AlgorithmSpec, ScheduleGroup, UpdaterGroup, action_space_of, agent_net
 
 __all__ = ["SPECS", "DDPGConfig", "GroupOUNoise", "JointDDPGLoss", "build_iddpg", "build_maddpg", "make_critic",
            "make_ddpg_actor"]

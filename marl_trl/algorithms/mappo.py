@@ -72,9 +72,8 @@ from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
 from ..config import LOSS_FUNCTIONS, CommFields, ConfigBase, RecurrentFields
 from ..environments import group_map
-from ..models import AgentStateNet, CentralNet, Denormalized
-from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
-from .parts import (
+from ..nn import AgentStateNet, CentralNet, Denormalized
+from .base import (
     AlgorithmParts,
     AlgorithmSpec,
     action_space_of,
@@ -82,6 +81,7 @@ from .parts import (
     in_sequences,
     recurrent_agent_module,
 )
+from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
 
 __all__ = ["SPECS", "ComputeAdvantages", "PPOConfig", "build_ippo", "build_mappo", "make_ppo_actor"]
 

@@ -57,9 +57,9 @@ from torchrl.objectives import DiscreteSACLoss, SACLoss, SoftUpdate, ValueEstima
 
 from ..config import LOSS_FUNCTIONS, ConfigBase
 from ..transforms import GroupDoneFlags
+from .base import AlgorithmParts, AlgorithmSpec, UpdaterGroup, action_space_of, agent_net
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
 from .maddpg import make_critic
-from .parts import AlgorithmParts, AlgorithmSpec, UpdaterGroup, action_space_of, agent_net
 
 __all__ = ["SPECS", "JointDiscreteSACLoss", "JointSACLoss", "SACConfig", "build_isac", "build_masac",
            "make_sac_actor"]

@@ -1,4 +1,4 @@
-"""The algorithm registry: an explicit dict of every algorithm's :class:`~marl_trl.algorithms.parts.AlgorithmSpec`,
+"""The algorithm registry: an explicit dict of every algorithm's :class:`~marl_trl.algorithms.base.AlgorithmSpec`,
 built from the ``SPECS`` each family file declares, and what works on it: names, default configs, the compatibility
 check that refuses an env *before* anything is built, per-group plan resolution (checkpoint paths become policy
 modules here) and :func:`build`.
@@ -27,8 +27,8 @@ from ..environments import group_map
 from ..presets import Preset, find_preset, get_preset
 from ..selection import BestPolicy
 from . import coma, maddpg, mappo, masac, successors, value
+from .base import AlgorithmParts, AlgorithmSpec, action_space_of
 from .groups import FIXED_POLICIES, POLICY_PLACEHOLDER, PlanEntry, checkpointable_plan, group_module, is_fixed
-from .parts import AlgorithmParts, AlgorithmSpec, action_space_of
 
 __all__ = ["ALGORITHMS", "build", "check_compatible", "default_config", "get_spec", "group_policy_from_checkpoint",
            "list_algorithms", "merge_plan", "per_group_algorithms", "policy_from_checkpoint", "register_algorithm",

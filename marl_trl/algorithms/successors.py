@@ -2,7 +2,7 @@
 
 Each algorithm keeps the value family's decentralised agents (the per-agent Q-network of :func:`make_q_policy`, MLP
 or GRU, greedy ``QValueModule``, ``EGreedyModule`` for collection, the same ``ValueConfig``) and adds a joint value
-of its own (the networks in :mod:`marl_trl.mixers`):
+of its own (the networks in :mod:`marl_trl.nn.mixers`):
 
 - ``"qplex"`` (:class:`QPLEXLoss`): ``Q_tot = Σ_i (w_i V_i + b_i) + Σ_i λ_i(s, u) w_i A_i`` (duplex dueling: the
   advantages re-weighted by positive attention over the state and the joint action), trained on
@@ -57,8 +57,8 @@ from torchrl.objectives import LossModule, ValueEstimators
 from torchrl.objectives.utils import dispatch_value_estimator, distance_loss
 
 from ..environments import group_map
-from ..mixers import CentralMixer, JointActionValue, QPLEXMixer, StateValue
-from .parts import AlgorithmParts, AlgorithmSpec
+from ..nn.mixers import CentralMixer, JointActionValue, QPLEXMixer, StateValue
+from .base import AlgorithmParts, AlgorithmSpec
 from .value import ValueConfig, make_q_policy, make_qmixer, mixer_key, needs_state, team_parts
 
 __all__ = ["SPECS", "JointQLoss", "QPLEXLoss", "QTRANLoss", "WeightedQMIXLoss", "build_cw_qmix", "build_ow_qmix",
@@ -168,12 +168,12 @@ class JointQLoss(LossModule):
 
 
 class QPLEXLoss(JointQLoss):
-    """QPLEX (Wang et al. 2021): ``(Q_tot(s, u) − y)²`` with the :class:`~marl_trl.mixers.QPLEXMixer` and a double-Q
+    """QPLEX (Wang et al. 2021): ``(Q_tot(s, u) − y)²`` with the :class:`~marl_trl.nn.mixers.QPLEXMixer` and a double-Q
     target ``y = r + γ Q_tot^target(s', argmax_u Q^online(o', u))``.
 
     Args:
         local_value_network: the agents' Q-network module (writes ``(g, "action_value")``).
-        mixer: a :class:`~marl_trl.mixers.QPLEXMixer`.
+        mixer: a :class:`~marl_trl.nn.mixers.QPLEXMixer`.
         n_actions: actions per agent.
     """
 
@@ -210,7 +210,7 @@ class QPLEXLoss(JointQLoss):
 
 class QTRANLoss(JointQLoss):
     """QTRAN-base (Son et al. 2019): ``L_td + lambda_opt L_opt + lambda_nopt L_nopt`` over an unrestricted joint
-    :class:`~marl_trl.mixers.JointActionValue` ``Q_jt`` and a :class:`~marl_trl.mixers.StateValue` ``V_jt``.
+    :class:`~marl_trl.nn.mixers.JointActionValue` ``Q_jt`` and a :class:`~marl_trl.nn.mixers.StateValue` ``V_jt``.
 
     The TD target uses the target ``Q_jt`` at the agents' greedy next action (the target agents'). The agents learn
     only through ``L_opt``/``L_nopt``: ``Σ_i Q_i`` must equal ``Q_jt − V_jt`` at the greedy joint action and lie above
@@ -267,7 +267,7 @@ class WeightedQMIXLoss(JointQLoss):
         mixer: QMIX's monotonic mixer (``torchrl.modules.QMixer``; ``forward(q [*B, n, 1], state) -> [*B, 1]``).
         central_network: a second agent Q-network module (the central utilities ``Q̂_i``), writing its
             ``action_value`` under ``central_key``.
-        central_mixer: a :class:`~marl_trl.mixers.CentralMixer`.
+        central_mixer: a :class:`~marl_trl.nn.mixers.CentralMixer`.
     """
 
     mixer: nn.Module
@@ -342,7 +342,7 @@ def _finish(loss: JointQLoss, policy, egreedy, cfg: ValueConfig, env: EnvBase, g
 
 
 def build_qplex(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
-    """QPLEX: the agents' Q-network under a :class:`~marl_trl.mixers.QPLEXMixer` (``mixing_embed_dim`` wide,
+    """QPLEX: the agents' Q-network under a :class:`~marl_trl.nn.mixers.QPLEXMixer` (``mixing_embed_dim`` wide,
     ``qplex_heads`` heads)."""
     g, n, a, key, s = _agents(env, cfg)
     policy, egreedy = make_q_policy(env, g, cfg)

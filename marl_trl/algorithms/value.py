@@ -59,10 +59,10 @@ from torchrl.objectives.utils import distance_loss
 from ..compat import torchrl_version
 from ..config import LOSS_FUNCTIONS, CommFields, ConfigBase, RecurrentFields
 from ..environments import group_map
-from ..mixers import DeepHyperQMixer
-from ..models import AgentIdEncoder
+from ..nn import AgentIdEncoder
+from ..nn.mixers import DeepHyperQMixer
 from ..transforms import GroupDoneFlags, NStepReturns, StandardiseRewards, TeamReward
-from .parts import AlgorithmParts, AlgorithmSpec, agent_net, in_sequences, recurrent_agent_module
+from .base import AlgorithmParts, AlgorithmSpec, agent_net, in_sequences, recurrent_agent_module
 
 log = logging.getLogger(__name__)
 
@@ -367,7 +367,7 @@ def build_qmix(env: EnvBase, cfg: ValueConfig) -> AlgorithmParts:
 
 
 def make_qmixer(state_shape, n_agents: int, cfg: ValueConfig, device) -> QMixer:
-    """TorchRL's ``QMixer`` (``cfg.hypernet_layers == 1``) or the :class:`~marl_trl.mixers.DeepHyperQMixer`."""
+    """TorchRL's ``QMixer`` (``cfg.hypernet_layers == 1``) or the :class:`~marl_trl.nn.mixers.DeepHyperQMixer`."""
     if cfg.hypernet_layers == 1:
         return QMixer(state_shape=state_shape, mixing_embed_dim=cfg.mixing_embed_dim, n_agents=n_agents,
                       device=device)

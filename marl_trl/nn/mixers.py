@@ -1,4 +1,4 @@
-"""Joint-value networks of QMIX's successors: plain ``nn.Module``s over tensors, no keys (as :mod:`marl_trl.models`).
+"""Joint-value networks of QMIX's successors: plain ``nn.Module``s over tensors, no keys (as :mod:`marl_trl.nn`).
 
 TorchRL has ``QMixer`` and ``VDNMixer``; these are what QPLEX, QTRAN and Weighted QMIX add. Shapes: ``[*B]`` any
 batch (and time) dims, ``n`` agents, ``A`` actions per agent, ``S`` the mixer's input (the global state, or the

@@ -5,7 +5,7 @@ summary, and the normalized score formula.
 The episode return of a group is the sum over the episode of its agents' mean reward. For the cooperative envs, whose
 agents all carry the team reward (navigation), that is the team return; for simple_spread it is the per-agent return.
 :func:`marl_trl.evaluate` (checkpoints, registered env names, baselines) is built on these in
-:mod:`marl_trl.evaluation`.
+:mod:`marl_trl.evaluation.protocol`.
 """
 
 from __future__ import annotations

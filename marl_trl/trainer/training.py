@@ -3,7 +3,7 @@
 :func:`train` reads top to bottom: resolve (algorithm, config, env, resume), build (TorchRL parts, optimiser, replay
 buffer, a :class:`~marl_trl.checkpoint.RunState`), loop, finish. Each iteration of the loop is a handful of named
 steps over the run state: a ``torchrl.collectors.Collector`` batch (checked for NaN by
-:func:`marl_trl.updates.collect_checked`), the episode returns that
+:func:`marl_trl.trainer.updates.collect_checked`), the episode returns that
 ended in it, the update (off-policy: ``parts.process_batch(batch)`` into a ``TensorDictReplayBuffer`` and
 ``updates_per_batch`` gradient steps on samples; on-policy: ``num_epochs`` passes of minibatches), the exploration
 schedule, a greedy evaluation every ``eval_every`` frames on a separate env, logging through
@@ -32,18 +32,18 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from .algorithms import AlgorithmParts, build, make_optimizer
-from .algorithms.groups import PlanEntry
-from .algorithms.parts import advance_schedule
-from .checkpoint import RunState
+from ..algorithms import AlgorithmParts, build, make_optimizer
+from ..algorithms.base import advance_schedule
+from ..algorithms.groups import PlanEntry
+from ..environments import cap_episodes
+from ..evaluation.episodes import exploration_type, group_means
+from ..evaluation.protocol import HELDOUT_EPISODES, HELDOUT_SEED, evaluate_policy, heldout_evaluation
+from ..selection import BestPolicy
 from .collection import check_backend, run_collection
-from .environments import cap_episodes
-from .episodes import exploration_type, group_means
-from .evaluation import HELDOUT_EPISODES, HELDOUT_SEED, evaluate_policy, heldout_evaluation
+from .loop import Loop, make_loop
 from .reporting import log_scalars, plot_learning_curve, quiet_torchrl, show_progress
-from .runsettings import check_count, resolve_env, resolve_run
-from .selection import BestPolicy
-from .trainloop import Loop, make_loop
+from .settings import check_count, resolve_env, resolve_run
+from .state import RunState
 from .updates import (
     check_sequences,
     collect_checked,
@@ -145,7 +145,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
             own policy; ``"cpu"`` given explicitly runs the copy-and-sync path of other devices on the CPU.
         collector: ``"single"`` (one ``Collector`` in this process), ``"multisync"`` / ``"multiasync"``
             (TorchRL's ``MultiSyncCollector`` / ``MultiAsyncCollector``: ``num_workers`` processes) or ``"ray"``
-            (``RayCollector``; ``pip install -e ".[ray]"``); see :mod:`marl_trl.collection`. Every worker steps
+            (``RayCollector``; ``pip install -e ".[ray]"``); see :mod:`marl_trl.trainer.collection`. Every worker steps
             its own ``num_envs // num_workers`` rows of a registered env (or calls a given env factory) seeded
             ``seed + worker``; a given ``EnvBase`` instance can only be stepped by ``"single"``.
         num_workers: collector processes (default 2 for the multi-worker backends).
@@ -161,10 +161,10 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
             (``marl_trl.list_presets()``; explicit arguments and overrides win over it), ``None`` the generic
             defaults, or a preset's name. A resumed run keeps its config; only its budget comes from the preset.
         heldout_episodes: episodes of the final, held-out evaluation of a registered env
-            (:func:`marl_trl.evaluation.heldout_evaluation`: one per row, baselines on the same episodes).
+            (:func:`marl_trl.evaluation.protocol.heldout_evaluation`: one per row, baselines on the same episodes).
         heldout_seed: their seed; neither ``seed`` nor ``eval_seed`` may equal it.
         eval_exploration: how the evaluations pick actions: ``"deterministic"`` (default: greedy) or ``"random"``
-            (a stochastic actor samples; a Q-policy stays greedy): :data:`marl_trl.episodes.EXPLORATIONS`.
+            (a stochastic actor samples; a Q-policy stays greedy): :data:`marl_trl.evaluation.episodes.EXPLORATIONS`.
         keep_best: return (and score on the held-out episodes) the policy of the best periodic evaluation rather
             than the last one (:mod:`marl_trl.selection`; the eval episodes select, the held-out ones score);
             ``None`` (default): the preset's choice, else ``False``. The checkpoint stores it beside the last

@@ -47,10 +47,10 @@ from torchrl.data import Unbounded
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.transforms import Transform
 
-from .compat import shared_mem_scheme
-from .environments import cap_episodes, make_env
-from .episodes import RunningReturns
-from .recurrent import recurrent_env, recurrent_modules
+from ..compat import shared_mem_scheme
+from ..environments import cap_episodes, make_env
+from ..evaluation.episodes import RunningReturns
+from ..nn.recurrent import recurrent_env, recurrent_modules
 
 __all__ = ["BACKENDS", "WORKER_KEY", "Collection", "WorkerEnv", "WorkerReturns", "WorkerStamp", "check_backend",
            "make_collection", "run_collection"]
@@ -116,7 +116,7 @@ class WorkerStamp(Transform):
 
 
 class WorkerReturns:
-    """:class:`~marl_trl.episodes.RunningReturns` per worker: a batch's rows are split by their ``"worker"`` stamp
+    """:class:`~marl_trl.evaluation.RunningReturns` per worker: a batch's rows are split by their ``"worker"`` stamp
     (an asynchronous batch holds one worker's rows, a synchronous one every worker's), so an episode that spans
     batches keeps adding to its own row. Without the stamp (``"single"``) the whole batch is one worker's."""
 

@@ -18,7 +18,7 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 
-from .algorithms import AlgorithmParts, make_optimizer, sum_losses
+from ..algorithms import AlgorithmParts, make_optimizer, sum_losses
 
 __all__ = ["fit_offline", "uniform_data"]
 

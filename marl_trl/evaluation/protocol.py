@@ -7,7 +7,8 @@ row of a batched env, and the random and oracle baselines run on the *same* init
 is a paired comparison rather than a ratio of figures from different episodes.
 
 The statistics themselves (running returns, rollouts until ``N`` episodes ended, summaries) live in
-:mod:`marl_trl.episodes`; checkpoints are rebuilt through :func:`marl_trl.algorithms.registry.policy_from_checkpoint`.
+:mod:`marl_trl.evaluation.episodes`; checkpoints are rebuilt through
+:func:`marl_trl.algorithms.registry.policy_from_checkpoint`.
 """
 
 from __future__ import annotations
@@ -19,12 +20,12 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.batched_envs import BatchedEnvBase
 
+from ..algorithms.registry import policy_from_checkpoint
+from ..checkpoint import load_checkpoint
+from ..environments import cap_episodes, innermost, make_env
+from ..nn.recurrent import recurrent_env
 from . import baselines
-from .algorithms.registry import policy_from_checkpoint
-from .checkpoint import load_checkpoint
-from .environments import cap_episodes, innermost, make_env
 from .episodes import episode_returns, exploration_type, normalized, reward_groups, summarize
-from .recurrent import recurrent_env
 
 __all__ = ["HELDOUT_EPISODES", "HELDOUT_SEED", "episode_returns", "evaluate", "evaluate_policy", "heldout_evaluation",
            "reward_groups", "summarize"]
@@ -38,8 +39,8 @@ HELDOUT_EPISODES = 2000
 def evaluate_policy(policy: TensorDictModuleBase, env: EnvBase, episodes: int, seed: int,
                     one_per_row: bool = False, exploration: str = "deterministic") -> dict:
     """:func:`summarize` of ``episodes`` greedy episodes of ``policy`` on ``env`` (seeded with ``seed``; sampled ones
-    with ``exploration="random"``: :data:`marl_trl.episodes.EXPLORATIONS`); a recurrent policy's hidden state is
-    carried and reset by :func:`marl_trl.recurrent.recurrent_env`. A policy on another device than the (numpy, CPU)
+    with ``exploration="random"``: :data:`~marl_trl.evaluation.EXPLORATIONS`); a recurrent policy's hidden state is
+    carried and reset by :func:`marl_trl.nn.recurrent.recurrent_env`. A policy on another device than the (numpy, CPU)
     env is evaluated as a CPU copy."""
     if any(p.device.type != "cpu" for p in policy.parameters()):
         policy = copy.deepcopy(policy).to("cpu")
@@ -93,7 +94,7 @@ def evaluate(policy_or_checkpoint: TensorDictModuleBase | str | os.PathLike, env
         max_episode_steps: the longest episode (``marl_trl.cap_episodes``): default the env's own limit, else 1,000
             steps with a warning.
         exploration: ``"deterministic"`` (default: the greedy policy) or ``"random"`` (a stochastic actor samples
-            its actions as in training; a greedy Q-policy stays greedy): :data:`marl_trl.episodes.EXPLORATIONS`.
+            its actions as in training; a greedy Q-policy stays greedy): :data:`~marl_trl.evaluation.EXPLORATIONS`.
 
     Returns:
         ``{"mean", "std", "episodes", "normalized_score", "exploration", "mean/<group>", "std/<group>"}``, and for

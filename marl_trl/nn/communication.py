@@ -39,7 +39,7 @@ import torch
 from torch import nn
 from torchrl.modules import MultiAgentMLP
 
-from .models import AgentIdEncoder, scale_output_layer
+from .agents import AgentIdEncoder, scale_output_layer
 
 __all__ = ["COMM_KINDS", "CommAgentNet", "CommNet", "TarMAC", "neighbours"]
 

@@ -2,7 +2,7 @@
 sequence chunks the replay buffer stores.
 
 TorchRL has ``GRUModule``/``LSTMModule`` for one agent; its ``multiagent`` module has no recurrent network. This
-module wraps :class:`marl_trl.models.MultiAgentGRU` the way ``GRUModule`` wraps ``nn.GRU``:
+module wraps :class:`marl_trl.nn.MultiAgentGRU` the way ``GRUModule`` wraps ``nn.GRU``:
 
 - the hidden state lives under a nested key, ``(group, "rnn_hidden") [*B, n_agents, H]``, and the module writes the
   state after the step to ``("next", group, "rnn_hidden")``; a ``TensorDictPrimer`` (:meth:`make_tensordict_primer`)
@@ -20,7 +20,7 @@ sequence.
 
 >>> import envs, torch
 >>> from tensordict.nn import TensorDictModule, TensorDictSequential
->>> from marl_trl.models import MultiAgentGRU
+>>> from marl_trl.nn import MultiAgentGRU
 >>> gru = MultiAgentGRUModule(MultiAgentGRU(2, 2, n_agents=2, hidden_size=8), group="agents",
 ...                           out_key=("agents", "action_value"))
 >>> policy = TensorDictSequential(gru, TensorDictModule(lambda q: q.argmax(-1), [("agents", "action_value")],
@@ -47,7 +47,7 @@ from torchrl.envs.transforms import Compose, Transform
 from torchrl.modules import set_recurrent_mode
 from torchrl.modules.tensordict_module.rnn import recurrent_mode
 
-from .models import MultiAgentGRU
+from .agents import MultiAgentGRU
 
 __all__ = ["HIDDEN_KEY", "IS_INIT_KEY", "MultiAgentGRUModule", "SequenceChunks", "recurrent_env",
            "recurrent_modules", "set_recurrent_mode"]
@@ -63,7 +63,7 @@ def _as_tuple(key: NestedKey) -> tuple[str, ...]:
 
 
 class MultiAgentGRUModule(TensorDictModuleBase):
-    """A :class:`~marl_trl.models.MultiAgentGRU` read and written through tensordict keys.
+    """A :class:`~marl_trl.nn.MultiAgentGRU` read and written through tensordict keys.
 
     Reads ``in_key`` (default ``(group, "observation")``) ``[*B, n, d]``, ``"is_init"`` ``[*B, 1]`` and the hidden
     state ``(group, "rnn_hidden")`` ``[*B, n, H]``; writes ``out_key`` ``[*B, n, o]`` and the state after the step,
@@ -149,7 +149,7 @@ def recurrent_env(env: EnvBase, policy) -> EnvBase:
     gets ``env`` back unchanged.
 
     >>> import envs
-    >>> from marl_trl.models import MultiAgentGRU
+    >>> from marl_trl.nn import MultiAgentGRU
     >>> gru = MultiAgentGRUModule(MultiAgentGRU(2, 2, 2, hidden_size=4), "agents", ("agents", "action_value"))
     >>> env = recurrent_env(envs.make_env("memory", num_envs=3), gru)
     >>> env.reset()["agents", "rnn_hidden"].shape, recurrent_env(env, gru) is env

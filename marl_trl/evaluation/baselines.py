@@ -1,7 +1,8 @@
 """Scripted baselines (random and a centralised oracle) and the normalized score every result is reported in.
 
 ``normalized score = (R − R_random) / (R_oracle − R_random)``: 0 is the random policy, 1 the oracle, where ``R`` is
-the mean episode return of the team (per-agent mean reward summed over the episode; see :mod:`marl_trl.episodes`).
+the mean episode return of the team (per-agent mean reward summed over the episode; see
+:mod:`marl_trl.evaluation.episodes`).
 
 The oracle (navigation and simple_spread) is centralised: each step it assigns agents to landmarks by the Hungarian
 algorithm (minimum total distance; exact enumeration of assignments for small teams, ``scipy`` beyond) and moves
@@ -36,8 +37,8 @@ from envs.core.mpe import DEFAULT_SENSITIVITY as SENSITIVITY
 from envs.core.mpe import DISCRETE_MOVES as MPE_MOVES
 from envs.core.navigation import MOVES as NAV_MOVES
 
+from ..nn import RandomActions
 from .episodes import episode_returns, normalized
-from .models import RandomActions
 
 __all__ = ["ORACLE_ENVS", "baseline_returns", "make_policy", "normalized_score"]
 

@@ -11,8 +11,8 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 
-from .algorithms.parts import AlgorithmParts, sum_losses
-from .checkpoint import RunState
+from ..algorithms.base import AlgorithmParts, sum_losses
+from .state import RunState
 
 __all__ = ["check_sequences", "collect_checked", "learning_rate", "make_replay_buffer", "nonfinite_parameters",
            "parts_to_device", "set_learning_rate", "update"]

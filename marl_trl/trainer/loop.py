@@ -1,5 +1,5 @@
 """The state of a training loop besides the run itself (:class:`Loop`: where and when to evaluate, log and
-checkpoint) and its set-up (:func:`make_loop`), for :func:`marl_trl.training.train`."""
+checkpoint) and its set-up (:func:`make_loop`), for :func:`marl_trl.trainer.training.train`."""
 
 from __future__ import annotations
 
@@ -11,18 +11,18 @@ from typing import Any
 
 from torchrl.envs import EnvBase
 
-from . import baselines
-from .checkpoint import RunState
+from ..environments import cap_episodes, episode_limit, make_env
+from ..evaluation import baselines
+from ..evaluation.episodes import normalized
+from ..evaluation.protocol import HELDOUT_EPISODES, HELDOUT_SEED
+from ..selection import selection_key
 from .collection import WorkerReturns
-from .environments import cap_episodes, episode_limit, make_env
-from .episodes import normalized
-from .evaluation import HELDOUT_EPISODES, HELDOUT_SEED
 from .reporting import make_logger
-from .selection import selection_key
+from .state import RunState
 
 __all__ = ["Loop", "make_loop"]
 
-log = logging.getLogger("marl_trl.training")  # the trainer's messages keep the trainer's logger name
+log = logging.getLogger("marl_trl.trainer.training")  # the trainer's messages keep the trainer's logger name
 
 
 @dataclasses.dataclass
@@ -47,7 +47,7 @@ class Loop:
     preset: Any = None
     heldout_episodes: int = HELDOUT_EPISODES
     heldout_seed: int = HELDOUT_SEED
-    exploration: str = "deterministic"  # how the evaluations pick actions (marl_trl.episodes.EXPLORATIONS)
+    exploration: str = "deterministic"  # how the evaluations pick actions (marl_trl.evaluation.episodes.EXPLORATIONS)
     best_key: str = "mean"  # the evaluation return keep_best compares (marl_trl.selection.selection_key)
 
     def say(self, message: str) -> None:

@@ -10,7 +10,7 @@ Every generation, for each group:
   that main cannot handle;
 - both are frozen into the pool, and every new checkpoint plays every checkpoint of the other group
   (``eval_episodes`` greedy episodes on seed ``eval_seed``): the payoff matrix, from which Elo ratings of every
-  checkpoint are fitted (Bradley–Terry; :func:`marl_trl.ratings.elo_ratings`).
+  checkpoint are fitted (Bradley–Terry; :func:`marl_trl.selfplay.ratings.elo_ratings`).
 
 Generation 0 trains the mains against uniformly random opponents (the pool's first entries). The league's state —
 entries, payoff, ratings after every generation, its arguments — is ``log_dir/league.json``, written after every
@@ -38,15 +38,15 @@ import numpy as np
 import torch
 from tensordict.nn import TensorDictSequential
 
-from .algorithms import list_algorithms
-from .algorithms.groups import OpponentPool, make_fixed_policy
-from .algorithms.registry import group_policy_from_checkpoint
-from .environments import group_map, make_env
-from .episodes import episode_returns
+from ..algorithms import list_algorithms
+from ..algorithms.groups import OpponentPool, make_fixed_policy
+from ..algorithms.registry import group_policy_from_checkpoint
+from ..environments import group_map, make_env
+from ..evaluation.episodes import episode_returns
+from ..presets import RECIPES
+from ..trainer.training import train
 from .payoff import CATCH_REWARD, write_report
-from .presets import RECIPES
 from .ratings import PFSP_KINDS, elo_ratings, pfsp_weights
-from .training import train
 
 __all__ = ["CATCH_REWARD", "LeagueResult", "league", "play_match", "tag_outcome"]
 
@@ -77,7 +77,7 @@ class LeagueResult:
     ratings_history: list
     log_dir: str
     args: dict = field(default_factory=dict)
-    #: :func:`marl_trl.payoff.forgetting_checks` of the last generation (not stored in ``league.json``)
+    #: :func:`marl_trl.selfplay.payoff.forgetting_checks` of the last generation (not stored in ``league.json``)
     checks: dict = field(default_factory=dict, repr=False)
 
     def mains(self, group: str) -> list[str]:

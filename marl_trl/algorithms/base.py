@@ -21,11 +21,11 @@ from torchrl.data import Binary, Bounded, Categorical, MultiCategorical, MultiOn
 from torchrl.envs import EnvBase
 from torchrl.objectives import LossModule
 
-from ..communication import CommAgentNet
 from ..config import OPTIMIZERS
 from ..environments import episode_limit
-from ..models import AgentNet, MultiAgentGRU
-from ..recurrent import MultiAgentGRUModule, SequenceChunks
+from ..nn import AgentNet, MultiAgentGRU
+from ..nn.communication import CommAgentNet
+from ..nn.recurrent import MultiAgentGRUModule, SequenceChunks
 
 __all__ = ["AlgorithmParts", "AlgorithmSpec", "Chain", "ScheduleGroup", "UpdaterGroup", "action_space_of",
            "advance_schedule", "agent_net", "identity", "in_sequences", "make_optimizer", "recurrent_agent_module",
@@ -262,11 +262,11 @@ class UpdaterGroup:
 
 def agent_net(cfg: Any, env: EnvBase, in_features: int, n_outputs: int, n_agents: int, *,
               comm: bool = False) -> AgentNet | CommAgentNet:
-    """The per-agent :class:`~marl_trl.models.AgentNet` of a config's network fields (``agent_id``,
+    """The per-agent :class:`~marl_trl.nn.AgentNet` of a config's network fields (``agent_id``,
     ``share_params``, ``hidden_sizes``, ``activation``) on ``env``'s device: every actor and per-agent critic.
 
     With ``comm=True`` (an actor or Q-network, whose agents may talk) and a config that sets ``comm``
-    (:class:`~marl_trl.config.CommFields`), a :class:`~marl_trl.communication.CommAgentNet` instead."""
+    (:class:`~marl_trl.config.CommFields`), a :class:`~marl_trl.nn.communication.CommAgentNet` instead."""
     kind = getattr(cfg, "comm", None) if comm else None
     if kind is None:
         return AgentNet(in_features, n_outputs, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
@@ -297,7 +297,7 @@ def sequence_length(env: EnvBase, cfg: Any) -> int | None:
 
 def in_sequences(process_batch: Callable, env: EnvBase, cfg: Any) -> tuple[Callable, int | None]:
     """``(process_batch, seq_len)`` for a config: unchanged and ``None`` when it learns from transitions, else
-    ``process_batch`` followed by :class:`~marl_trl.recurrent.SequenceChunks` (``[*E, T]`` -> ``[N, seq_len]``)."""
+    ``process_batch`` followed by :class:`~marl_trl.nn.recurrent.SequenceChunks` (``[*E, T]`` -> ``[N, seq_len]``)."""
     seq_len = sequence_length(env, cfg)
     if seq_len is None:
         return process_batch, None
@@ -306,7 +306,7 @@ def in_sequences(process_batch: Callable, env: EnvBase, cfg: Any) -> tuple[Calla
 
 def recurrent_agent_module(cfg: Any, env: EnvBase, group: str, in_features: int, n_outputs: int,
                            out_key) -> MultiAgentGRUModule:
-    """The keyed :class:`~marl_trl.recurrent.MultiAgentGRUModule` of a config's GRU fields (``gru_hidden``,
+    """The keyed :class:`~marl_trl.nn.recurrent.MultiAgentGRUModule` of a config's GRU fields (``gru_hidden``,
     ``agent_id``, ``share_params``, ``activation``) reading ``(group, "observation")`` and writing ``out_key``."""
     n_agents = env.full_action_spec_unbatched[group, "action"].shape[0]
     net = MultiAgentGRU(in_features, n_outputs, n_agents, hidden_size=cfg.gru_hidden, agent_id=cfg.agent_id,

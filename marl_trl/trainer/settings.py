@@ -20,12 +20,12 @@ from typing import Any
 
 from torchrl.envs import EnvBase
 
-from .algorithms import default_config, get_spec, resolve_algorithm, resolve_preset
-from .algorithms.groups import checkpointable_plan
-from .algorithms.registry import merge_plan
-from .checkpoint import load_checkpoint
-from .environments import list_envs, make_env
-from .presets import Preset
+from ..algorithms import default_config, get_spec, resolve_algorithm, resolve_preset
+from ..algorithms.groups import checkpointable_plan
+from ..algorithms.registry import merge_plan
+from ..checkpoint import load_checkpoint
+from ..environments import list_envs, make_env
+from ..presets import Preset
 
 __all__ = ["DEFAULT_NUM_ENVS", "DEFAULT_TOTAL_FRAMES", "ResolvedRun", "check_count", "resolve_env", "resolve_run"]
 

@@ -1,0 +1,37 @@
+"""Every reusable network of marl-trl, for any TorchRL pipeline: ``from marl_trl.nn import QPLEXMixer, TarMAC``.
+
+The modules here are plain ``nn.Module``s over ``[*B, n_agents, d]`` tensors (no tensordict keys: wrap them in a
+``TensorDictModule`` with your own), except the keyed recurrent wrapper and the factories, which build keyed
+policies from an env's specs.
+
+- :mod:`.agents` — per-agent networks: :class:`AgentNet` (MLP), :class:`MultiAgentGRU`, :class:`AgentIdEncoder`.
+- :mod:`.critics` — :class:`CentralNet`, :class:`CounterfactualCritic` (COMA), :class:`Denormalized`,
+  :class:`AgentStateNet`.
+- :mod:`.mixers` — value mixers: :class:`DeepHyperQMixer` (QMIX with two-layer hypernetworks), :class:`QPLEXMixer`,
+  QTRAN's :class:`JointActionValue` / :class:`StateValue`, Weighted QMIX's :class:`CentralMixer` (TorchRL has
+  ``QMixer`` and ``VDNMixer``).
+- :mod:`.communication` — learned communication: :class:`CommNet`, :class:`TarMAC`, :class:`CommAgentNet`.
+- :mod:`.heads` — :class:`GumbelSoftmaxAction`, :class:`OneHotActions`, :class:`RandomActions`.
+- :mod:`.recurrent` — :class:`MultiAgentGRUModule` (keys and hidden state), :func:`recurrent_env`,
+  :class:`SequenceChunks`.
+
+>>> import torch
+>>> from marl_trl.nn import QPLEXMixer
+>>> mixer = QPLEXMixer(state_dim=6, n_agents=3, n_actions=5)
+>>> q, v = torch.randn(4, 3), torch.randn(4, 3)
+>>> mixer(q, v, torch.nn.functional.one_hot(torch.randint(5, (4, 3)), 5).float(), torch.randn(4, 6)).shape
+torch.Size([4, 1])
+"""
+
+from .agents import AgentIdEncoder, AgentNet, MultiAgentGRU, scale_output_layer
+from .communication import COMM_KINDS, CommAgentNet, CommNet, TarMAC, neighbours
+from .critics import AgentStateNet, CentralNet, CounterfactualCritic, Denormalized
+from .heads import GumbelSoftmaxAction, OneHotActions, RandomActions
+from .mixers import CentralMixer, DeepHyperQMixer, JointActionValue, QPLEXMixer, StateValue
+from .recurrent import HIDDEN_KEY, IS_INIT_KEY, MultiAgentGRUModule, SequenceChunks, recurrent_env, recurrent_modules
+
+__all__ = ["COMM_KINDS", "HIDDEN_KEY", "IS_INIT_KEY", "AgentIdEncoder", "AgentNet", "AgentStateNet", "CentralMixer",
+           "CentralNet", "CommAgentNet", "CommNet", "CounterfactualCritic", "DeepHyperQMixer", "Denormalized",
+           "GumbelSoftmaxAction", "JointActionValue", "MultiAgentGRU", "MultiAgentGRUModule", "OneHotActions",
+           "QPLEXMixer", "RandomActions", "SequenceChunks", "StateValue", "TarMAC", "neighbours", "recurrent_env",
+           "recurrent_modules", "scale_output_layer"]
