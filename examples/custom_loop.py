@@ -18,7 +18,14 @@ import marl_trl
 from marl_trl.algorithms import make_optimizer
 
 
-def main(iterations: int = 100, num_envs: int = 32, seed: int = 0) -> float:
+def probe_loss(parts, data) -> float:
+    with torch.no_grad():
+        return parts.loss(data.clone())["loss"].item()
+
+
+def main(iterations: int = 100, num_envs: int = 32, seed: int = 0) -> dict:
+    """Train; return ``marl_trl.evaluate``'s dict of the greedy policy, with ``probe_loss``: the loss on the first
+    collected batch before and after training (the updates fit the data they learn from, so it falls)."""
     torch.manual_seed(seed)
     env = marl_trl.make_env("navigation", num_envs=num_envs, seed=seed)
     parts = marl_trl.algorithms.build("qmix", env, frames_per_batch=num_envs * 25, eps_anneal_frames=20_000)
@@ -27,8 +34,12 @@ def main(iterations: int = 100, num_envs: int = 32, seed: int = 0) -> float:
                           total_frames=iterations * cfg.frames_per_batch, auto_register_policy_transforms=False)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size), batch_size=cfg.batch_size)
     optimizer = make_optimizer(parts)
+    probe = None
     for i, batch in enumerate(collector):
-        buffer.extend(parts.process_batch(batch).reshape(-1))  # adds the team reward QMixerLoss reads
+        data = parts.process_batch(batch).reshape(-1)  # adds the team reward QMixerLoss reads
+        if probe is None:
+            probe, probe_before = data.clone(), probe_loss(parts, data)
+        buffer.extend(data)
         for _ in range(4):
             loss = parts.loss(buffer.sample())["loss"]
             optimizer.zero_grad()
@@ -41,8 +52,10 @@ def main(iterations: int = 100, num_envs: int = 32, seed: int = 0) -> float:
             print(f"iter {i:4d}  loss {loss.item():8.3f}  eps {float(parts.exploration_module.eps):.2f}")
     collector.shutdown()
     result = marl_trl.evaluate(parts.policy, env="navigation", episodes=100)
-    print(f"greedy return {result['mean']:.2f}, normalized score {result['normalized_score']:.3f}")
-    return result["mean"]
+    result["probe_loss"] = (probe_before, probe_loss(parts, probe))
+    print(f"greedy return {result['mean']:.2f}, normalized score {result['normalized_score']:.3f}, "
+          f"loss on the first batch {result['probe_loss'][0]:.3f} -> {result['probe_loss'][1]:.3f}")
+    return result
 
 
 if __name__ == "__main__":

@@ -3,6 +3,11 @@
 Batched numpy multi-agent environments (:mod:`envs`) exposed as TorchRL ``EnvBase``; value-decomposition and
 actor-critic algorithms assembled from TorchRL's own losses, collectors and replay buffers.
 
+Where things live: :mod:`marl_trl.algorithms` (one file per algorithm and its config), :mod:`marl_trl.nn` (every
+network and the policy factories), :mod:`marl_trl.objectives` (the losses TorchRL lacks), :mod:`marl_trl.trainer`
+(:func:`train` and :class:`RunConfig`), :mod:`marl_trl.evaluation` (:func:`evaluate`, the held-out protocol,
+baselines, statistics), :mod:`marl_trl.selfplay` (:func:`league`).
+
 >>> import marl_trl
 >>> "navigation" in marl_trl.list_envs()
 True
@@ -13,22 +18,23 @@ from __future__ import annotations
 from . import algorithms
 from .algorithms import build, default_config, list_algorithms
 from .environments import (
-                           cap_episodes,
-                           default_group_map,
-                           episode_limit,
-                           list_envs,
-                           make_env,
-                           mpe2_module,
-                           wrap_pettingzoo,
+    cap_episodes,
+    default_group_map,
+    episode_limit,
+    list_envs,
+    make_env,
+    mpe2_module,
+    wrap_pettingzoo,
 )
 from .evaluation import baselines
 from .evaluation.protocol import evaluate, heldout_evaluation
 from .nn.recurrent import recurrent_env
 from .presets import list_presets
 from .selfplay.league_play import LeagueResult, league
-from .trainer.training import TrainResult, train
+from .trainer import RunConfig, TrainResult, train
 
-__all__ = ["LeagueResult", "TrainResult", "algorithms", "baselines", "build", "cap_episodes", "default_config",
-           "default_group_map", "episode_limit", "evaluate", "heldout_evaluation", "league", "list_presets",
-           "list_algorithms", "list_envs", "make_env", "mpe2_module", "recurrent_env", "train", "wrap_pettingzoo"]
+__all__ = ["LeagueResult", "RunConfig", "TrainResult", "algorithms", "baselines", "build", "cap_episodes",
+           "default_config", "default_group_map", "episode_limit", "evaluate", "heldout_evaluation", "league",
+           "list_presets", "list_algorithms", "list_envs", "make_env", "mpe2_module", "recurrent_env", "train",
+           "wrap_pettingzoo"]
 __version__ = "0.1.0"

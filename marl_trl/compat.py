@@ -2,7 +2,7 @@
 
 - ``HardUpdate``: 0.14 copied when its counter (from 0) equalled ``value_network_update_interval``, i.e. on every
   ``(interval + 1)``-th ``step()``; 0.15 copies on every ``interval``-th one (see
-  :func:`marl_trl.algorithms.value.make_target_updater`).
+  :func:`marl_trl.objectives.make_target_updater`).
 - ``SharedMemWeightSyncScheme``: 0.15 adds ``atomic`` (workers keep a private copy of the weights and take a new one
   only at ``update_policy_weights_()``, so a policy call never reads half of an optimiser step) and warns when it
   is left unset, since 0.16 makes it the default. :func:`shared_mem_scheme` asks for it wherever it exists.

@@ -15,14 +15,15 @@ import warnings
 from collections.abc import Mapping
 from types import ModuleType
 
+from torchrl.data import Binary, Bounded, Categorical, MultiCategorical, MultiOneHot, OneHot, TensorSpec, Unbounded
 from torchrl.envs import Compose, EnvBase, PettingZooWrapper, StepCounter, TransformedEnv
 from torchrl.envs.batched_envs import BatchedEnvBase
 
 import envs as _envs
 from envs.torchrl_env import MultiAgentCoreEnv
 
-__all__ = ["DEFAULT_MAX_EPISODE_STEPS", "MultiAgentCoreEnv", "cap_episodes", "default_group_map", "episode_limit",
-           "group_map", "innermost", "list_envs", "make_env", "mpe2_module", "wrap_pettingzoo"]
+__all__ = ["DEFAULT_MAX_EPISODE_STEPS", "MultiAgentCoreEnv", "action_space_of", "cap_episodes", "default_group_map",
+           "episode_limit", "group_map", "innermost", "list_envs", "make_env", "mpe2_module", "wrap_pettingzoo"]
 
 #: the episode cap of envs that declare none (``max_episode_steps`` of ``train``/``evaluate`` changes it)
 DEFAULT_MAX_EPISODE_STEPS = 1000
@@ -227,3 +228,24 @@ def cap_episodes(env: EnvBase, max_episode_steps: int | None = None, *, warn: bo
                       f"are truncated after {cap:,} steps (a StepCounter). Pass max_episode_steps= to change it.",
                       UserWarning, stacklevel=3)
     return TransformedEnv(env, StepCounter(max_steps=cap))
+
+
+def action_space_of(spec: TensorSpec) -> str:
+    """Name of the action space of ``spec``, the vocabulary of
+    :attr:`marl_trl.algorithms.AlgorithmSpec.action_spaces`.
+
+    ``"discrete"`` (``Categorical``: integer actions), ``"continuous"`` (floating ``Bounded``/``Unbounded``),
+    ``"one-hot"`` (``OneHot``), else the spec's class name (e.g. ``"MultiCategorical"``).
+
+    >>> action_space_of(Categorical(5, shape=(3,))), action_space_of(Bounded(-1.0, 1.0, shape=(3, 2)))
+    ('discrete', 'continuous')
+    """
+    if isinstance(spec, (MultiCategorical, MultiOneHot, Binary)):
+        return type(spec).__name__
+    if isinstance(spec, Categorical):
+        return "discrete"
+    if isinstance(spec, OneHot):
+        return "one-hot"
+    if isinstance(spec, (Bounded, Unbounded)) and spec.dtype.is_floating_point:
+        return "continuous"
+    return type(spec).__name__

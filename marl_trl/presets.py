@@ -47,14 +47,24 @@ class Preset:
     recipe: str | None
     result: dict
     when: dict = dataclasses.field(default_factory=dict)  # config fields the run must set (to these values)
+    own_keys: tuple = ()  # the settings the preset's row sets itself (the others come from its recipe)
 
     def run_settings(self) -> dict:
         """``train`` arguments of the preset (of :data:`RUN_SETTINGS`)."""
         return {k: v for k, v in self.settings.items() if k in RUN_SETTINGS}
 
-    def config_overrides(self) -> dict:
-        """Config fields of the preset."""
-        return {k: v for k, v in self.settings.items() if k not in RUN_SETTINGS}
+    def config_overrides(self, fields=None) -> dict:
+        """Config fields of the preset. With ``fields`` (the algorithm config's field names), a recipe's setting
+        that this algorithm's config does not have is left out (a recipe serves several algorithms, e.g.
+        ``double_q`` for QMIX but not QPLEX); a setting of the preset's own row must be one of ``fields``."""
+        out = {k: v for k, v in self.settings.items() if k not in RUN_SETTINGS}
+        if fields is None:
+            return out
+        wrong = sorted(k for k in out if k not in fields and k in self.own_keys)
+        if wrong:
+            raise ValueError(f"presets.toml: preset {self.name!r} sets {wrong}, which are not fields of "
+                             f"{self.algorithm!r}'s config.")
+        return {k: v for k, v in out.items() if k in fields}
 
     def matches(self, algorithm: str, env: str, env_kwargs: dict | None, overrides: dict | None = None) -> bool:
         """The triple is this preset's, and the run's config ``overrides`` set every field of ``when``."""
@@ -98,7 +108,8 @@ def _load() -> tuple[dict[str, dict], list[Preset]]:
             raise ValueError(f"presets.toml: preset {name!r} names an unknown recipe {recipe!r}; recipes are "
                              f"{sorted(recipes)}.")
         settings = {**(recipes[recipe] if recipe else {}), **{k: _plain(v) for k, v in row.items()}, **when}
-        presets.append(Preset(name, algorithm, env, env_kwargs, settings, recipe, dict(result), when))
+        presets.append(Preset(name, algorithm, env, env_kwargs, settings, recipe, dict(result), when,
+                              tuple(sorted({*row, *when}))))
     names = [p.name for p in presets]
     if len(set(names)) != len(names):
         raise ValueError(f"presets.toml: preset names repeat: {names}.")

@@ -5,7 +5,7 @@ reward ``("next", "reward") [*B, 1]``, the layout :class:`torchrl.objectives.mul
 per-agent values into one team value, so its TD target needs one team reward). It works both appended to an env
 (``TransformedEnv(env, TeamReward("agents"))``, the root reward then shows up in every rollout and in the reward
 spec) and offline on collected data (``TeamReward("agents")(batch)``), which is how the value-decomposition
-builders in :mod:`marl_trl.algorithms.value` use it.
+builders in :mod:`marl_trl.algorithms.qlearning` use it.
 
 >>> import envs
 >>> from torchrl.envs import TransformedEnv

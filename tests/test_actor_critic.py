@@ -13,7 +13,6 @@ import marl_trl
 from marl_trl.algorithms import (
     ALGORITHMS,
     DDPGConfig,
-    GumbelSoftmaxAction,
     PPOConfig,
     build,
     check_compatible,
@@ -21,6 +20,7 @@ from marl_trl.algorithms import (
     sum_losses,
 )
 from marl_trl.checkpoint import load_checkpoint
+from marl_trl.nn import GumbelSoftmaxAction
 from marl_trl.presets import RECIPES
 
 AC = ["iddpg", "ippo", "maddpg", "mappo"]

@@ -9,7 +9,9 @@ from hypothesis import strategies as st
 from scipy.optimize import linear_sum_assignment
 
 import marl_trl
-from marl_trl.evaluation.baselines import assign, baseline_returns, make_policy, normalized_score
+from envs.core import navigation, simple_spread
+from envs.core.navigation import assign_landmarks
+from marl_trl.evaluation.baselines import baseline_returns, make_policy, normalized_score
 from marl_trl.evaluation.protocol import episode_returns
 
 
@@ -18,12 +20,50 @@ from marl_trl.evaluation.protocol import episode_returns
 def test_assignment_minimises_total_distance_like_scipy(seed, n, extra):
     rng = np.random.default_rng(seed)
     agents, landmarks = rng.uniform(-1, 1, (5, n, 2)), rng.uniform(-1, 1, (5, n + extra, 2))
-    got = assign(agents, landmarks)
+    got = assign_landmarks(agents, landmarks)
     for b in range(5):
         dist = np.linalg.norm(agents[b][:, None] - landmarks[b][None], axis=-1)
         rows, cols = linear_sum_assignment(dist)
         assert len(set(got[b])) == n
         np.testing.assert_allclose(dist[np.arange(n), got[b]].sum(), dist[rows, cols].sum(), atol=1e-12)
+
+
+@pytest.mark.parametrize("cont", [False, True])
+def test_navigation_oracle_and_convention_actions_on_a_small_batch(cont):
+    core = navigation.Navigation(num_envs=2, seed=0, n_agents=2, n_landmarks=2, continuous_actions=cont)
+    core.agent_pos = np.array([[[0.0, 0.0], [1.0, 1.0]], [[-1.0, 0.0], [0.5, 0.5]]])
+    core.landmark_pos = np.array([[[1.0, 1.07], [0.0, -0.5]], [[0.5, 0.5], [-1.0, 0.03]]])
+    got = core.oracle_actions()  # both rows: agent 0 takes landmark 1, agent 1 landmark 0
+    np.testing.assert_array_equal(got, navigation.oracle_actions(core.global_state()[None], n_agents=2,
+                                                                 n_landmarks=2, continuous_actions=cont)[0])
+    conv = core.convention_actions()  # agent i heads for landmark i, the farther one here
+    if cont:  # the displacement to the landmark, clipped to max_speed
+        assert got.dtype == conv.dtype == np.float32
+        np.testing.assert_allclose(got, [[[0.0, -0.1], [0.0, 0.07]], [[0.0, 0.03], [0.0, 0.0]]], atol=1e-7)
+        np.testing.assert_allclose(conv, [[[0.1, 0.1], [-0.1, -0.1]]] * 2, atol=1e-7)
+    else:  # 0 stay, 1 up, 2 down, 3 left, 4 right; a landmark 0.03 away is best stayed on
+        np.testing.assert_array_equal(got, [[2, 1], [0, 0]])
+        np.testing.assert_array_equal(conv, [[1, 2], [4, 3]])
+
+
+@pytest.mark.parametrize("cont", [False, True])
+def test_simple_spread_oracle_actions_on_a_small_batch(cont):
+    core = simple_spread.SimpleSpread(num_envs=3, seed=0, N=2, continuous_actions=cont)
+    core.pos[...] = [[[0.0, 0.0], [0.5, 0.5], [0.8, 0.0], [0.5, 0.9]]] * 3  # agents, then landmarks
+    core.vel[...] = [[[0.0, 0.0], [0.0, 0.0]], [[3.0, 0.0], [0.0, 0.0]], [[0.0, 0.0], [0.0, 1.0]]]
+    got = core.oracle_actions()  # every row: agent 0 takes landmark 0 (+x of it), agent 1 landmark 1 (+y)
+    np.testing.assert_array_equal(got, simple_spread.oracle_actions(core.global_state(), n_agents=2,
+                                                                    continuous_actions=cont))
+    if cont:  # mpe2's 5-vector (unused, -x, +x, -y, +y)
+        assert got.shape == (3, 2, 5) and got.dtype == np.float32
+        np.testing.assert_array_equal(got[0], [[0, 0, 1, 0, 0], [0, 0, 0, 0, 1]])
+        np.testing.assert_array_equal(got[1, 0], [0, 1, 0, 0, 0])  # coasting past the landmark: full brake
+    else:  # row 1: agent 0 would coast past its landmark, so it brakes (-x); row 2: agent 1 coasts onto its own
+        np.testing.assert_array_equal(got, [[2, 4], [1, 4], [2, 0]])
+    # a partially observing core's state is still the full world, so its oracle acts the same
+    po = simple_spread.SimpleSpread(num_envs=3, seed=0, N=2, continuous_actions=cont, num_landmark_neighbors=1)
+    po.set_state(core.get_state())
+    np.testing.assert_array_equal(po.oracle_actions(), got)
 
 
 @pytest.mark.parametrize("kw", [{}, {"continuous_actions": True}])

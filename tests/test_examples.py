@@ -17,5 +17,8 @@ def load(name: str):
 
 
 def test_custom_loop_trains_a_few_iterations():
-    ret = load("custom_loop").main(iterations=3, num_envs=8)
-    assert math.isfinite(ret) and ret < 0
+    result = load("custom_loop").main(iterations=3, num_envs=8)
+    before, after = result["probe_loss"]  # the loss on the first collected batch, before and after 12 updates
+    assert math.isfinite(result["mean"]) and math.isfinite(before) and before > 0
+    # measured after/before: 0.25 for seed 0, 0.12-0.35 over seeds 0-11; exactly 1 without optimizer.step()
+    assert after < 0.5 * before, (before, after)

@@ -14,9 +14,9 @@ import envs
 import marl_trl
 from marl_trl.algorithms import build
 from marl_trl.algorithms.groups import is_fixed
-from marl_trl.algorithms.maddpg import JointDDPGLoss
 from marl_trl.algorithms.registry import group_policy_from_checkpoint
 from marl_trl.checkpoint import POLICY_PLACEHOLDER, load_checkpoint
+from marl_trl.objectives import JointDDPGLoss
 from marl_trl.transforms import NStepReturns
 
 SMALL = dict(hidden_sizes=(16,))

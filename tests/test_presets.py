@@ -21,7 +21,7 @@ from marl_trl.evaluation.episodes import episode_returns
 from marl_trl.evaluation.protocol import HELDOUT_EPISODES, HELDOUT_SEED, heldout_evaluation
 from marl_trl.evaluation.stats import aggregate, iqm, stratified_bootstrap_ci
 from marl_trl.presets import PRESETS, RECIPES, RUN_SETTINGS, find_preset, get_preset
-from marl_trl.trainer.settings import DEFAULT_NUM_ENVS, DEFAULT_TOTAL_FRAMES, resolve_run
+from marl_trl.trainer.settings import DEFAULT_NUM_ENVS, DEFAULT_TOTAL_FRAMES, RunConfig, resolve_run
 
 
 # ----------------------------------------------------------------------------------------------- the table
@@ -32,8 +32,9 @@ def test_every_preset_is_a_valid_run(preset):
     marl_trl.algorithms.check_compatible(preset.algorithm, env)
     cfg = default_config(preset.algorithm, env=preset.env, env_kwargs=preset.env_kwargs, **preset.when)
     fields = {f.name for f in dataclasses.fields(get_spec(preset.algorithm).config_cls)}
-    assert set(preset.config_overrides()) <= fields
-    assert all(getattr(cfg, k) == v for k, v in preset.config_overrides().items())
+    assert set(preset.own_keys) - set(RUN_SETTINGS) <= fields  # a recipe may hold others' fields, the row may not
+    assert set(preset.config_overrides(fields)) <= fields
+    assert all(getattr(cfg, k) == v for k, v in preset.config_overrides(fields).items())
     assert set(preset.run_settings()) <= set(RUN_SETTINGS) and preset.run_settings()["total_frames"] > 0
     assert preset.result.get("figure") and preset.result.get("protocol") and preset.result.get("command")
     # one preset per triple (and per `when`: the config fields a run sets to get that recipe)
@@ -72,64 +73,61 @@ def test_env_arguments_given_at_their_defaults_find_the_same_preset():
 
 
 def test_defaults_are_the_preset_and_explicit_arguments_win():
-    r = resolve_run("mappo", "navigation", {"observe_agents": True}, total_frames=None, seed=0, num_envs=None)
+    r = resolve_run("mappo", "navigation", RunConfig(env_kwargs={"observe_agents": True}))
     p = get_preset("mappo-navigation-observe_agents")
-    assert r.preset is p and (r.total_frames, r.num_envs) == (1_200_000, 96)
+    assert r.preset is p and (r.settings.total_frames, r.settings.num_envs) == (1_200_000, 96)
     assert (r.config.lr, r.config.frames_per_batch) == (p.settings["lr"], p.settings["frames_per_batch"])
     assert any(m.startswith("preset mappo-navigation-observe_agents") for m in r.messages())
-    mine = resolve_run("mappo", "navigation", {"observe_agents": True}, total_frames=9600, seed=0, num_envs=32,
-                       overrides={"lr": 1e-4})
-    assert (mine.total_frames, mine.num_envs, mine.config.lr) == (9600, 32, 1e-4)
+    mine = resolve_run("mappo", "navigation", RunConfig(env_kwargs={"observe_agents": True}, total_frames=9600,
+                                                        num_envs=32), overrides={"lr": 1e-4})
+    assert (mine.settings.total_frames, mine.settings.num_envs, mine.config.lr) == (9600, 32, 1e-4)
     assert mine.config.gamma == p.settings["gamma"]  # what was not given still comes from the preset
-    generic = resolve_run("mappo", "navigation", {"observe_agents": True}, total_frames=None, seed=0, num_envs=None,
-                          preset=None)
+    generic = resolve_run("mappo", "navigation", RunConfig(env_kwargs={"observe_agents": True}, preset=None))
     assert generic.preset is None and generic.config == default_config("mappo")
     fpb = default_config("mappo").frames_per_batch
-    assert (generic.total_frames, generic.num_envs) == (math.ceil(DEFAULT_TOTAL_FRAMES / fpb) * fpb, DEFAULT_NUM_ENVS)
-    other = resolve_run("mappo", "navigation", {"n_agents": 4}, total_frames=None, seed=0, num_envs=None)
+    assert generic.settings.total_frames == math.ceil(DEFAULT_TOTAL_FRAMES / fpb) * fpb
+    assert generic.settings.num_envs == DEFAULT_NUM_ENVS
+    other = resolve_run("mappo", "navigation", RunConfig(env_kwargs={"n_agents": 4}))
     assert other.preset is None and other.config == default_config("mappo")  # an unmeasured triple: generic
-    assert resolve_run("mappo", None, None, total_frames=None, seed=0, num_envs=None).preset.name == "mappo-navigation"
+    assert resolve_run("mappo", None, RunConfig()).preset.name == "mappo-navigation"
 
 
 def test_a_when_preset_applies_only_to_runs_that_set_its_fields():
     comm = get_preset("mappo-navigation-commnet")
     assert comm.when == {"comm": "commnet"}
-    r = resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None, overrides={"comm": "commnet"})
+    r = resolve_run("mappo", "navigation", RunConfig(), overrides={"comm": "commnet"})
     assert r.preset is comm and r.config.comm == "commnet"
     want = (comm.settings["total_frames"], comm.settings["num_epochs"], comm.settings["lr_end"])
-    assert (r.total_frames, r.config.num_epochs, r.config.lr_end) == want
+    assert (r.settings.total_frames, r.config.num_epochs, r.config.lr_end) == want
     for overrides in ({}, {"comm": None}):  # without messages: the plain recipe
-        other = resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None, overrides=overrides)
+        other = resolve_run("mappo", "navigation", RunConfig(), overrides=overrides)
         assert other.preset.name == "mappo-navigation" and other.config.num_epochs != comm.settings["num_epochs"]
-    tarmac = resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None,
-                         overrides={"comm": "tarmac"})  # other messages: their own recipe
+    tarmac = resolve_run("mappo", "navigation", RunConfig(), overrides={"comm": "tarmac"})  # their own recipe
     assert tarmac.preset.name == "mappo-navigation-tarmac" and tarmac.config.comm_qk_norm is True
-    plain = resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None,
-                        overrides={"comm": "tarmac", "comm_qk_norm": False})
+    plain = resolve_run("mappo", "navigation", RunConfig(), overrides={"comm": "tarmac", "comm_qk_norm": False})
     assert plain.preset.name == "mappo-navigation-tarmac" and plain.config.comm_qk_norm is False
-    mine = resolve_run("mappo", "navigation", {}, total_frames=2400, seed=0, num_envs=None,
+    mine = resolve_run("mappo", "navigation", RunConfig(total_frames=2400),
                        overrides={"comm": "commnet", "num_epochs": 2})
-    assert (mine.preset, mine.total_frames, mine.config.num_epochs) == (comm, 2400, 2)  # explicit arguments win
-    assert resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None,
-                       preset="mappo-navigation-commnet").config.comm == "commnet"  # named: its condition comes too
+    assert (mine.preset, mine.settings.total_frames, mine.config.num_epochs) == (comm, 2400, 2)  # explicit ones win
+    # named: its condition comes too
+    assert resolve_run("mappo", "navigation", RunConfig(preset="mappo-navigation-commnet")).config.comm == "commnet"
 
 
 def test_a_resumed_run_keeps_the_budget_of_the_when_preset_its_config_matches(tmp_path):
     r = marl_trl.train("mappo", env="navigation", comm="commnet", total_frames=2400, num_envs=96, seed=0,
                        progress=False, logger=None, log_dir=tmp_path, eval_episodes=4, heldout_episodes=16)
-    resumed = resolve_run("mappo", None, None, total_frames=None, seed=0, num_envs=None, resume=r.checkpoint)
+    resumed = resolve_run("mappo", None, RunConfig(resume=r.checkpoint))
     assert resumed.preset.name == "mappo-navigation-commnet" and resumed.config.comm == "commnet"
-    assert resumed.total_frames == get_preset("mappo-navigation-commnet").settings["total_frames"]
+    assert resumed.settings.total_frames == get_preset("mappo-navigation-commnet").settings["total_frames"]
 
 
 def test_bad_presets_are_refused_with_the_valid_choices():
     with pytest.raises(ValueError, match="unknown preset 'nope'.*mappo-navigation"):
-        resolve_run("mappo", "navigation", {}, total_frames=None, seed=0, num_envs=None, preset="nope")
+        resolve_run("mappo", "navigation", RunConfig(preset="nope"))
     with pytest.raises(ValueError, match="is for algorithm 'mappo', not 'ippo'"):
-        resolve_run("ippo", "navigation", {}, total_frames=None, seed=0, num_envs=None, preset="mappo-navigation")
+        resolve_run("ippo", "navigation", RunConfig(preset="mappo-navigation"))
     with pytest.raises(ValueError, match="is for env 'navigation', not 'simple_spread'"):
-        resolve_run("mappo", "simple_spread", {}, total_frames=None, seed=0, num_envs=None,
-                    preset="mappo-navigation")
+        resolve_run("mappo", "simple_spread", RunConfig(preset="mappo-navigation"))
     with pytest.raises(ValueError, match="preset 'vdn-navigation-observe_agents' set .*preset=None for the generic"):
         default_config("vdn", env="navigation", env_kwargs={"observe_agents": True}, buffer_size=256)  # batch 2048
     with pytest.raises(ValueError, match="per-group plan"):
@@ -137,7 +135,7 @@ def test_bad_presets_are_refused_with_the_valid_choices():
 
 
 def test_train_runs_the_preset_and_says_so(caplog):
-    with caplog.at_level("INFO", logger="marl_trl.trainer.training"):
+    with caplog.at_level("INFO", logger="marl_trl.trainer"):
         result = marl_trl.train("mappo", env="navigation", env_kwargs={"observe_agents": True}, total_frames=2400,
                                 eval_episodes=4, heldout_episodes=32, progress=False, logger=None)
     p = get_preset("mappo-navigation-observe_agents")

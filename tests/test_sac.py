@@ -12,7 +12,7 @@ from tensordict.nn import TensorDictModule
 import envs
 import marl_trl
 from marl_trl.algorithms import build
-from marl_trl.algorithms.masac import JointDiscreteSACLoss, JointSACLoss
+from marl_trl.objectives import JointDiscreteSACLoss, JointSACLoss
 from marl_trl.trainer.training import TIMING_KEYS
 
 

@@ -1,8 +1,6 @@
 """The trainer's exploration schedule (``advance_schedule``) ends where TorchRL's own ``step`` ends, whatever the
 batch sizes, and skips the no-op steps after the end."""
 
-import time
-
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -45,8 +43,17 @@ def test_schedule_group_advances_each_module_and_stops_at_the_end():
 
 def test_frames_after_the_end_cost_nothing():
     module = _modules()[0]
+    real_step, stepped = module.step, []
+
+    def counting_step(frames=1):  # TorchRL's step loops once per frame: count the frames handed to it
+        stepped.append(frames)
+        real_step(frames)
+
+    module.step = counting_step
     advance_schedule(module, 1_000)  # past the 997-step schedule
-    start = time.perf_counter()
-    advance_schedule(module, 10_000_000)  # TorchRL's step would run 10M iterations (minutes)
-    assert time.perf_counter() - start < 0.5
+    assert 997 <= sum(stepped) <= 1_000 and float(module.eps) == float(module.eps_end)
+    stepped.clear()
+    module.step = stepped.append  # from here a step only records (a real one of 10M frames runs for minutes)
+    advance_schedule(module, 10_000_000)  # TorchRL's step would run 10M iterations
+    assert sum(stepped) == 0, f"frames after the end went to TorchRL's per-frame loop: {stepped}"
     assert float(module.eps) == float(module.eps_end)

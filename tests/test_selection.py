@@ -13,7 +13,7 @@ from tensordict.nn import TensorDictModule
 import marl_trl
 from marl_trl.checkpoint import load_checkpoint
 from marl_trl.selection import BestPolicy
-from marl_trl.trainer.settings import resolve_run
+from marl_trl.trainer.settings import RunConfig, resolve_run
 from marl_trl.trainer.training import TIMING_KEYS
 
 EVAL_EPISODES, HELDOUT = 20, 100
@@ -101,15 +101,13 @@ def test_best_policy_keeps_only_finite_improvements_and_refuses_another_policy()
 
 
 def test_explicit_arguments_win_over_a_presets_evaluation_settings():
-    r = resolve_run("qmix", "simple_spread", {}, total_frames=None, seed=0, num_envs=None)
-    assert r.preset.name == "qmix-simple_spread" and (r.eval_every, r.keep_best) == (25_600, True)
-    r = resolve_run("qmix", "simple_spread", {}, total_frames=None, seed=0, num_envs=None, eval_every=12_800,
-                    keep_best=False)
-    assert r.preset.name == "qmix-simple_spread" and (r.eval_every, r.keep_best) == (12_800, False)
-    r = resolve_run("vdn", "navigation", {}, total_frames=None, seed=0, num_envs=None, preset=None)
+    r = resolve_run("qmix", "simple_spread", RunConfig()).settings
+    assert (r.eval_every, r.keep_best) == (25_600, True)
+    r = resolve_run("qmix", "simple_spread", RunConfig(eval_every=12_800, keep_best=False)).settings
+    assert (r.eval_every, r.keep_best) == (12_800, False)
+    r = resolve_run("vdn", "navigation", RunConfig(preset=None)).settings
     assert (r.eval_every, r.keep_best) == (None, False)
-    r = resolve_run("vdn", "navigation", {}, total_frames=None, seed=0, num_envs=None, preset=None,
-                    eval_every=500, keep_best=True)
+    r = resolve_run("vdn", "navigation", RunConfig(preset=None, eval_every=500, keep_best=True)).settings
     assert (r.eval_every, r.keep_best) == (500, True)
 
 

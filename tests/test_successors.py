@@ -4,6 +4,7 @@ end-to-end with MLP and GRU agents (checkpoint and resume)."""
 from __future__ import annotations
 
 import itertools
+import re
 import warnings
 
 import pytest
@@ -140,12 +141,20 @@ def test_successors_train_checkpoint_and_resume(name, agent_net, tmp_path):
     assert env.rollout(6, resumed.policy)["agents", "action"].shape == (4, 6, 2)
 
 
-@pytest.mark.parametrize("changes, field", [({"wqmix_alpha": 0.0}, "wqmix_alpha"),
-                                            ({"wqmix_alpha": 1.5}, "wqmix_alpha"), ({"qplex_heads": 0}, "qplex_heads"),
-                                            ({"lambda_opt": -1.0}, "lambda_opt")])
-def test_bad_successor_fields_name_the_field(changes, field):
+@pytest.mark.parametrize("name, changes, field", [
+    ("ow_qmix", {"wqmix_alpha": 0.0}, "wqmix_alpha"), ("cw_qmix", {"wqmix_alpha": 1.5}, "wqmix_alpha"),
+    ("qplex", {"qplex_heads": 0}, "qplex_heads"), ("qtran", {"lambda_opt": -1.0}, "lambda_opt")])
+def test_bad_successor_fields_name_the_field(name, changes, field):
     with pytest.raises(ValueError, match=field):
-        marl_trl.default_config("qplex", **changes)
+        marl_trl.default_config(name, **changes)
+
+
+@pytest.mark.parametrize("name, field, users", [("qplex", "wqmix_alpha", "['cw_qmix', 'ow_qmix']"),
+                                                ("qmix", "lambda_opt", "['qtran']"),
+                                                ("iql", "mixing_embed_dim", "['cw_qmix', 'ow_qmix', 'qmix', 'qplex']")])
+def test_a_field_of_another_algorithm_is_a_type_error_naming_the_algorithms_that_use_it(name, field, users):
+    with pytest.raises(TypeError, match=re.escape(f"{field!r} is a field of {users}, not of {name!r}")):
+        marl_trl.default_config(name, **{field: 1})
 
 
 def test_cli_trains_a_successor_with_gru_agents(capsys):

@@ -148,7 +148,7 @@ def test_nonsense_hyperparameters_fail_before_training(overrides, match):
 
 
 def test_total_frames_round_up_to_whole_batches_and_say_so(caplog):
-    with caplog.at_level("INFO", logger="marl_trl.trainer.training"):
+    with caplog.at_level("INFO", logger="marl_trl.trainer"):
         result = marl_trl.train("iql", env="navigation", **{**TINY, "total_frames": 150})
     assert [h["frames"] for h in result.history] == [100, 200]
     assert [r.getMessage() for r in caplog.records] == [
@@ -156,7 +156,7 @@ def test_total_frames_round_up_to_whole_batches_and_say_so(caplog):
 
 
 def test_unknown_override_and_incompatible_env():
-    with pytest.raises(TypeError, match="lrr.*valid fields"):
+    with pytest.raises(TypeError, match="lrr.*did you mean.*'lr'.*valid keywords"):
         marl_trl.train("qmix", env="navigation", lrr=1e-3, **TINY)
     with pytest.raises(ValueError, match="continuous"):
         marl_trl.train("qmix", env="navigation", env_kwargs={"continuous_actions": True}, **TINY)
@@ -221,11 +221,12 @@ def run_cli(*args, **kw):
 
 
 @pytest.mark.parametrize("argv,message", [
-    (["train", "qmix", "--set", "lr=-1", "--no-progress"], "ValueConfig.lr must be a finite number > 0, got -1"),
+    (["train", "qmix", "--set", "lr=-1", "--no-progress"], "QMIXConfig.lr must be a finite number > 0, got -1"),
     (["train", "qmix", "--env", "nope"], "unknown env 'nope'; registered envs are"),
-    (["train", "qmix", "--set", "lrr=1"], "unknown config field(s) ['lrr']"),
+    (["train", "qmix", "--set", "lrr=1"], "unknown keyword 'lrr' (did you mean ['lr']?)"),
     (["eval", "CORRUPT"], "is truncated or corrupt"),
-    (["train", "vdn", "--collector", "multisync", "--num-workers", "0"], "num_workers must be an int >= 1, got 0"),
+    (["train", "vdn", "--collector", "multisync", "--num-workers", "0"],
+     "num_workers must be an int >= 1 or None, got 0"),
     (["train", "vdn", "--collector", "single", "--num-workers", "2"], "num_workers=2 needs collector="),
     (["eval", "CORRUPT", "--exploration", "greedy"], "exploration must be one of ['deterministic', 'random'"),
 ])
@@ -277,14 +278,67 @@ def test_sigkill_then_resume_loses_at_most_one_interval(tmp_path):
     proc.wait()
     saved = load_checkpoint(ckpt)
     assert 600 <= saved["frames"] < 3000, "the run should have been killed mid-way"
-    resumed = marl_trl.train("vdn", total_frames=3000, resume=ckpt, progress=False, eval_episodes=10)
+    n = saved["iteration"]
+
+    def assert_same(a, b, where="state"):
+        """Equal to the bit, tensors included, recursively."""
+        if isinstance(a, torch.Tensor):
+            assert isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b), where
+        elif isinstance(a, dict):
+            assert isinstance(b, dict) and list(a) == list(b), where
+            for k in a:
+                assert_same(a[k], b[k], f"{where}[{k!r}]")
+        elif isinstance(a, (list, tuple)):
+            assert type(a) is type(b) and len(a) == len(b), where
+            for i, (x, y) in enumerate(zip(a, b, strict=True)):
+                assert_same(x, y, f"{where}[{i}]")
+        else:
+            assert a == b, (where, a, b)
+
+    def comparable(c):  # timing aside; the replay's storage is allocated whole, rows past its length uninitialised
+        store = c["buffer"]["_storage"]
+        rows = {k: v[:store["_len"]] for k, v in store["_storage"].items()}
+        return {**c, "history": strip_timing(c["history"]),
+                "buffer": {**c["buffer"], "_storage": {**store, "_storage": rows}}}
+
+    class Stop(Exception):
+        pass
+
+    live = {}
+
+    def stop_at_iteration_n(record, run):  # called after the iteration's checkpoint
+        if record["iteration"] == n:
+            live["loss"] = {k: v.clone() for k, v in run.parts.loss.state_dict().items()}
+            live["exploration"] = {k: v.clone() for k, v in run.parts.exploration_module.state_dict().items()}
+            raise Stop
+
+    # the uninterrupted run, stopped at the killed run's last checkpoint: that file is, to the bit, its checkpoint
+    clean_dir = tmp_path / "clean"
+    with pytest.raises(Stop):
+        marl_trl.train("vdn", env="navigation", seed=0, log_dir=clean_dir, checkpoint_every=200,
+                       callback=stop_at_iteration_n, **{**TINY, "total_frames": 3000})
+    clean = load_checkpoint(clean_dir / "checkpoint.pt")
+    assert clean["iteration"] == n
+    assert_same(comparable(saved), comparable(clean), "checkpoint")
+    # resuming restores the run as it was: networks, target networks, exploration schedule
+    resume_kw = dict(total_frames=3000, progress=False, eval_episodes=10, heldout_episodes=100)
+    restored = marl_trl.train("vdn", resume=ckpt, **{**resume_kw, "total_frames": saved["frames"],
+                                                      "heldout_episodes": 10})  # nothing left to train
+    assert_same(live["loss"], dict(restored.parts.loss.state_dict()), "loss")
+    assert_same(live["exploration"], dict(restored.parts.exploration_module.state_dict()), "exploration")
+    # and goes on from there (the resumed run checkpoints over ckpt, into its directory)
+    resumed = marl_trl.train("vdn", resume=ckpt, **resume_kw)
     frames = [h["frames"] for h in resumed.history]
     assert frames == list(range(100, 3001, 100)), "no frames lost or repeated after the last checkpoint"
-    full = marl_trl.train("vdn", env="navigation", seed=0, **{**TINY, "total_frames": 3000})
-    # same curve as an uninterrupted run: identical up to the checkpoint, then within noise
-    n = saved["iteration"]
-    assert strip_timing(resumed.history[:n]) == strip_timing(full.history[:n])
-    assert abs(resumed.eval_return - full.eval_return) < 0.5 * abs(full.eval_return)
+    assert strip_timing(resumed.history[:n]) == strip_timing(clean["history"])  # the uninterrupted run's records
+    # the killed run goes on as the clean one does, to the bit
+    again = marl_trl.train("vdn", resume=clean_dir / "checkpoint.pt", **resume_kw)
+    assert strip_timing(resumed.history) == strip_timing(again.history)
+    assert resumed.eval_return == again.eval_return
+    assert all(torch.equal(p, q) for p, q in zip(resumed.parts.parameters(), again.parts.parameters(), strict=True))
+    # Not asserted: that the records after the checkpoint are the never-stopped run's. They are not: the resumed
+    # collector resets the envs into other start states (a checkpoint keeps the env's RNG, not its state) and its
+    # construction draws from torch's RNG after the restore, which the never-stopped run's did at the start.
 
 
 def test_tensorboard_logger_writes_event_files(tmp_path):

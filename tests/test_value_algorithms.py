@@ -21,7 +21,8 @@ from envs.torchrl_env import MultiAgentCoreEnv
 from marl_trl.algorithms import (
     ALGORITHMS,
     AlgorithmSpec,
-    ValueConfig,
+    QLearningConfig,
+    QMIXConfig,
     build,
     check_compatible,
     default_config,
@@ -31,8 +32,11 @@ from marl_trl.algorithms import (
 )
 from marl_trl.transforms import TeamReward
 
-VALUE_ALGORITHMS = sorted(n for n, s in ALGORITHMS.items() if issubclass(s.config_cls, ValueConfig))
-TINY = dict(hidden_sizes=(16,), mixing_embed_dim=4)  # small nets: these tests check wiring, not learning
+VALUE_ALGORITHMS = sorted(n for n, s in ALGORITHMS.items() if issubclass(s.config_cls, QLearningConfig))
+def tiny(name: str) -> dict:
+    """Small nets (these tests check wiring, not learning): narrow agents and, where the algorithm has one, mixer."""
+    fields = {f.name for f in dataclasses.fields(ALGORITHMS[name].config_cls)}
+    return dict(hidden_sizes=(16,), **({"mixing_embed_dim": 4} if "mixing_embed_dim" in fields else {}))
 
 
 def nav(num_envs: int = 4, **kw):
@@ -62,7 +66,7 @@ def test_value_algorithms_are_registered():
         spec = ALGORITHMS[name]
         assert spec.action_spaces == {"discrete"} and not spec.on_policy and not spec.multi_group
     qmix_needs = ALGORITHMS["qmix"].needs_state
-    assert qmix_needs(ValueConfig(mixer_input="state")) and not qmix_needs(ValueConfig()) and not ALGORITHMS[
+    assert qmix_needs(QMIXConfig(mixer_input="state")) and not qmix_needs(QMIXConfig()) and not ALGORITHMS[
         "vdn"].needs_state
 
 
@@ -71,7 +75,7 @@ def test_value_algorithms_are_registered():
 def test_loss_is_finite_and_reaches_every_parameter(name):
     torch.manual_seed(0)
     env = nav()
-    parts = build(name, env, **TINY)
+    parts = build(name, env, **tiny(name))
     batch = collected_batch(parts, env)
     assert batch.batch_size == torch.Size([4 * 5])
     out = parts.loss(batch)
@@ -104,17 +108,18 @@ def test_two_layer_hypernetworks_keep_qmix_monotonic_and_learn(name):
     mixer.mix(q, torch.randn(64, 12) * 3).sum().backward()
     assert (q.grad >= 0).all() and (q.grad > 0).any()
     env = nav()
-    parts = build(name, env, hypernet_layers=2, hypernet_embed=16, **TINY)
+    parts = build(name, env, hypernet_layers=2, hypernet_embed=16, **tiny(name))
     sum_losses(parts.loss(collected_batch(parts, env)), parts.loss_keys).backward()
     hidden = {n: p.grad for n, p in parts.loss.named_parameters() if n.endswith(("hyper_w_1.0.weight",
                                                                                  "hyper_w_final.0.weight"))}
     assert len(hidden) == 2 and all(g is not None and g.abs().sum() > 0 for g in hidden.values()), hidden.keys()
-    assert not any("hyper_w_1.0" in n for n, _ in build(name, env, **TINY).loss.named_parameters())
+    assert not any("hyper_w_1.0" in n for n, _ in build(name, env, **tiny(name)).loss.named_parameters())
 
 
 def test_a_two_layer_hypernetwork_run_resumes_from_its_checkpoint(tmp_path):
     run = dict(env="navigation", hypernet_layers=2, hypernet_embed=8, num_envs=8, frames_per_batch=96, batch_size=48,
-               buffer_size=960, updates_per_batch=2, eval_episodes=4, heldout_episodes=8, progress=False, **TINY)
+               buffer_size=960, updates_per_batch=2, eval_episodes=4, heldout_episodes=8, progress=False,
+               **tiny("qmix"))
     first = marl_trl.train("qmix", log_dir=tmp_path, total_frames=192, checkpoint_every=96, **run)
     resumed = marl_trl.train("qmix", total_frames=288, resume=first.checkpoint, progress=False, eval_episodes=4,
                              heldout_episodes=8)
@@ -125,7 +130,7 @@ def test_a_two_layer_hypernetwork_run_resumes_from_its_checkpoint(tmp_path):
 @pytest.mark.parametrize("name", VALUE_ALGORITHMS)
 def test_process_batch_adds_team_reward_and_drops_policy_outputs(name):
     env = nav()
-    parts = build(name, env, **TINY)
+    parts = build(name, env, **tiny(name))
     batch = collected_batch(parts, env)
     stored = set(batch.keys(True))
     assert ("agents", "action_value") not in stored and ("agents", "chosen_action_value") not in stored
@@ -137,7 +142,7 @@ def test_process_batch_adds_team_reward_and_drops_policy_outputs(name):
 
 
 def test_iql_targets_are_per_agent():
-    parts = build("iql", nav(), **TINY)
+    parts = build("iql", nav(), **tiny("iql"))
     keys = parts.loss.tensor_keys
     assert (keys.reward, keys.done, keys.terminated) == (("agents", "reward"), ("agents", "done"),
                                                          ("agents", "terminated"))
@@ -159,7 +164,7 @@ def test_team_reward_spec_when_appended_to_env():
 def test_hard_target_update_copies_every_period(name):
     torch.manual_seed(0)
     env = nav()
-    parts = build(name, env, target_update=2, lr=1e-2, **TINY)
+    parts = build(name, env, target_update=2, lr=1e-2, **tiny(name))
     assert isinstance(parts.target_updater, HardUpdate)
     opt = make_optimizer(parts)
     source, target = target_params(parts.loss)
@@ -177,7 +182,7 @@ def test_hard_target_update_copies_every_period(name):
 def test_soft_target_update_moves_targets_by_tau(name):
     torch.manual_seed(0)
     env = nav()
-    parts = build(name, env, target_update=0.25, lr=1e-2, **TINY)
+    parts = build(name, env, target_update=0.25, lr=1e-2, **tiny(name))
     assert isinstance(parts.target_updater, SoftUpdate)
     opt = make_optimizer(parts)
     sum_losses(parts.loss(collected_batch(parts, env))).backward()
@@ -192,7 +197,7 @@ def test_soft_target_update_moves_targets_by_tau(name):
 @pytest.mark.parametrize("name", VALUE_ALGORITHMS)
 def test_greedy_policy_rolls_out_and_is_deterministic(name):
     env = nav()
-    parts = build(name, env, **TINY)
+    parts = build(name, env, **tiny(name))
     td = env.rollout(5, parts.policy)
     action = td["agents", "action"]
     assert action.shape == (4, 5, 3) and action.dtype == torch.int64
@@ -206,7 +211,7 @@ def test_greedy_policy_rolls_out_and_is_deterministic(name):
 def test_epsilon_anneals_with_frames_and_explores_per_agent():
     torch.manual_seed(0)
     env = nav(num_envs=64)
-    parts = build("qmix", env, eps_init=1.0, eps_end=0.1, eps_anneal_frames=100, **TINY)
+    parts = build("qmix", env, eps_init=1.0, eps_end=0.1, eps_anneal_frames=100, **tiny("qmix"))
     egreedy = parts.exploration_module
     td = env.reset()
     greedy = parts.policy(td.clone())["agents", "action"]
@@ -220,13 +225,26 @@ def test_epsilon_anneals_with_frames_and_explores_per_agent():
 
 @pytest.mark.parametrize("share_params,agent_id", [(False, False), (False, True), (True, False)])
 def test_network_variants_build_and_train(share_params, agent_id):
+    torch.manual_seed(0)
     env = nav()
-    parts = build("qmix", env, share_params=share_params, agent_id=agent_id, hidden_sizes=(), mixing_embed_dim=4)
-    assert torch.isfinite(sum_losses(parts.loss(collected_batch(parts, env))))
+    parts = build("qmix", env, share_params=share_params, agent_id=agent_id, hidden_sizes=(), mixing_embed_dim=4,
+                  lr=1e-2)
+    batch = collected_batch(parts, env)
+    opt = make_optimizer(parts)
+    start = [p.detach().clone() for p in parts.parameters()]
+    before = sum_losses(parts.loss(batch.clone())).item()
+    for _ in range(20):  # the target network stays put (no target update): a regression on a fixed batch
+        opt.zero_grad()
+        sum_losses(parts.loss(batch.clone())).backward()
+        opt.step()
+    after = sum_losses(parts.loss(batch.clone())).item()
+    assert np.isfinite(before) and after < 0.2 * before, (before, after)  # measured: 0.013-0.017 * before
+    still = [i for i, (a, b) in enumerate(zip(start, parts.parameters(), strict=True)) if torch.equal(a, b.detach())]
+    assert still == [], f"parameters {still} never moved"
 
 
 def test_make_optimizer_follows_the_config():
-    parts = build("vdn", nav(), optimizer="rmsprop", lr=1e-3, **TINY)
+    parts = build("vdn", nav(), optimizer="rmsprop", lr=1e-3, **tiny("vdn"))
     opt = make_optimizer(parts)
     assert isinstance(opt, torch.optim.RMSprop) and opt.param_groups[0]["lr"] == 1e-3
     assert isinstance(make_optimizer(parts, dataclasses.replace(parts.config, optimizer="adam")), torch.optim.Adam)
@@ -237,9 +255,9 @@ def test_the_multi_tensor_optimiser_steps_to_the_same_bits_as_the_per_tensor_loo
     """make_optimizer asks for foreach=True (faster on CPU); the parameters it reaches must equal, bit for bit,
     those of PyTorch's default per-tensor loop on CPU, so earlier runs reproduce."""
     env = nav()
-    parts = build("qmix", env, optimizer=optimizer, lr=1e-2, **TINY)
+    parts = build("qmix", env, optimizer=optimizer, lr=1e-2, **tiny("qmix"))
     batch = collected_batch(parts, env)
-    twin = build("qmix", env, optimizer=optimizer, lr=1e-2, **TINY)
+    twin = build("qmix", env, optimizer=optimizer, lr=1e-2, **tiny("qmix"))
     twin.loss.load_state_dict(parts.loss.state_dict())
     start = {n: q.detach().clone() for n, q in parts.loss.named_parameters()}
     cls = torch.optim.Adam if optimizer == "adam" else torch.optim.RMSprop
@@ -289,7 +307,7 @@ def test_continuous_actions_are_refused_naming_group_space_and_fitting_algorithm
     with pytest.raises(ValueError, match=message):
         check_compatible("qmix", env)
     monkeypatch.setitem(ALGORITHMS, "cont_algo", AlgorithmSpec(
-        name="cont_algo", config_cls=ValueConfig, builder=None, action_spaces=frozenset({"continuous"})))
+        name="cont_algo", config_cls=QMIXConfig, builder=None, action_spaces=frozenset({"continuous"})))
     with pytest.raises(ValueError, match=re.escape(f"algorithms that fit: {sorted(continuous + ['cont_algo'])}")):
         build("qmix", env)  # refused before anything is built
 
@@ -303,15 +321,16 @@ def test_several_groups_are_refused(name):
 
 def test_qmix_without_a_state_mixes_on_the_joint_observations_unless_told_to_read_the_state(caplog):
     env = TransformedEnv(nav(), ExcludeTransform("state"))
-    with caplog.at_level("INFO", logger="marl_trl.algorithms.value"):
-        parts = build("qmix", env, **TINY)
+    with caplog.at_level("INFO", logger="marl_trl.algorithms.qmix"):
+        parts = build("qmix", env, **tiny("qmix"))
     assert parts.loss.mixer_network.in_keys == [("agents", "chosen_action_value"), ("agents", "observation")]
     assert any("no root 'state'" in r.getMessage() for r in caplog.records)
-    assert build("qmix", nav(), **TINY).loss.mixer_network.in_keys[-1] == "state"  # auto: the state where there is one
-    assert build("qmix", nav(), mixer_input="observations", **TINY).loss.mixer_network.in_keys[-1] == (
+    # auto: the state where there is one
+    assert build("qmix", nav(), **tiny("qmix")).loss.mixer_network.in_keys[-1] == "state"
+    assert build("qmix", nav(), mixer_input="observations", **tiny("qmix")).loss.mixer_network.in_keys[-1] == (
         "agents", "observation")
     with pytest.raises(ValueError, match=r"told to condition on a global 'state'.*mixer_input='observations'"):
-        build("qmix", env, mixer_input="state", **TINY)
+        build("qmix", env, mixer_input="state", **tiny("qmix"))
     check_compatible("vdn", env)
     check_compatible("iql", env)
 
@@ -327,7 +346,7 @@ def test_unknown_override_is_a_type_error_listing_fields():
     with pytest.raises(TypeError, match=r"\['learning_rate'\].*valid fields.*'lr'"):
         default_config("qmix", learning_rate=1e-3)
     with pytest.raises(TypeError, match="learning_rate"):
-        build("iql", nav(), config=ValueConfig(), learning_rate=1e-3)
+        build("iql", nav(), config=default_config("iql"), learning_rate=1e-3)
 
 
 @pytest.mark.parametrize("field,value", [
@@ -344,7 +363,7 @@ def test_nonsense_config_is_a_value_error_naming_the_field(field, value):
 
 def test_eps_end_above_eps_init_is_refused_and_configs_are_frozen():
     with pytest.raises(ValueError, match="eps_end"):
-        ValueConfig(eps_init=0.1, eps_end=0.5)
+        QMIXConfig(eps_init=0.1, eps_end=0.5)
     cfg = default_config("vdn", hidden_sizes=[32, 32])
     assert cfg.hidden_sizes == (32, 32)
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -358,7 +377,7 @@ def test_trainer_flow_two_iterations(name):
     torch.manual_seed(0)
     env = nav(num_envs=8)
     parts = build(name, env, frames_per_batch=80, batch_size=32, buffer_size=1_000, updates_per_batch=3,
-                  eps_anneal_frames=1_000, target_update=2, **TINY)
+                  eps_anneal_frames=1_000, target_update=2, **tiny(name))
     cfg = parts.config
     collector = Collector(env, parts.exploration_policy, frames_per_batch=cfg.frames_per_batch,
                           total_frames=2 * cfg.frames_per_batch,

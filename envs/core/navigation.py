@@ -18,6 +18,10 @@ Card
 - **Episode end**: never terminated; truncated after ``max_steps`` (25) steps.
 - **Arguments**: ``num_envs=1``, ``seed=None``, ``n_agents=3``, ``n_landmarks=3``, ``world_size=2.0``,
   ``max_speed=0.1``, ``max_steps=25``, ``observe_agents=False``, ``continuous_actions=False``.
+- **Scripted policies**: :func:`oracle_actions` (centralised: agents assigned to landmarks by
+  :func:`assign_landmarks`, each taking its best move towards its own) and :func:`convention_actions`
+  (decentralised: agent ``i`` heads for landmark ``i``); also the methods :meth:`Navigation.oracle_actions` and
+  :meth:`Navigation.convention_actions`. ``marl_trl.evaluation.baselines`` wraps them as TorchRL policies.
 
 >>> core = Navigation(num_envs=4, seed=0)
 >>> obs = core.reset()
@@ -30,6 +34,8 @@ Card
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from .base import BatchedCore, GroupInfo, check_positive_float, check_positive_int
@@ -37,6 +43,81 @@ from .render import draw_circles
 
 #: unit moves of the five discrete actions: stay, up, down, left, right.
 MOVES = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
+
+
+def assign_landmarks(agent_pos: np.ndarray, landmark_pos: np.ndarray) -> np.ndarray:
+    """``[B, n]`` landmark index for each agent minimising the total agent-landmark distance (Hungarian problem).
+
+    ``agent_pos [B, n, 2]``, ``landmark_pos [B, m, 2]``, ``m >= n``. Exact enumeration of every assignment for
+    ``n <= 6``, ``scipy.optimize.linear_sum_assignment`` beyond (imported only then). Shared by the oracles of
+    navigation and :mod:`~envs.core.simple_spread`.
+
+    >>> assign_landmarks(np.array([[[0.0, 0.0], [1.0, 0.0]]]), np.array([[[1.1, 0.0], [0.1, 0.0]]])).tolist()
+    [[1, 0]]
+    """
+    dist = np.sqrt(((agent_pos[:, :, None, :] - landmark_pos[:, None, :, :]) ** 2).sum(-1))  # [B, n, m]
+    B, n, m = dist.shape
+    if n > m:
+        raise ValueError(f"the oracle needs at least as many landmarks as agents, got {n} agents and {m} landmarks.")
+    if n <= 6:  # exact: enumerate every assignment at once
+        perms = np.array(list(itertools.permutations(range(m), n)))  # [P, n]
+        cost = dist[:, np.arange(n)[None, :], perms].sum(-1)  # [B, P]
+        return perms[cost.argmin(-1)]
+    from scipy.optimize import linear_sum_assignment
+
+    return np.stack([linear_sum_assignment(d)[1] for d in dist])
+
+
+def oracle_actions(state: np.ndarray, *, n_agents: int, n_landmarks: int, world_size: float = 2.0,
+                   max_speed: float = 0.1, continuous_actions: bool = False) -> np.ndarray:
+    """The centralised oracle's actions from global states ``state [..., 2·n_agents + 2·n_landmarks]``.
+
+    Each call assigns the agents to landmarks (:func:`assign_landmarks`) and moves every agent towards its own:
+    discrete, the action whose move (clipped to the world) lands closest to it, ``[..., n_agents]`` int64;
+    continuous, the displacement to it clipped to ``±max_speed``, ``[..., n_agents, 2]`` float32. The state is
+    read in float64. The keywords are the core's arguments of the same names.
+
+    >>> core = Navigation(num_envs=2, seed=0)
+    >>> oracle_actions(core.global_state(), n_agents=3, n_landmarks=3).shape
+    (2, 3)
+    """
+    n, m = n_agents, n_landmarks
+    s = np.asarray(state, dtype=np.float64)
+    lead = s.shape[:-1]
+    s = s.reshape(-1, s.shape[-1])
+    pos = s[:, : 2 * n].reshape(-1, n, 2)
+    lm = s[:, 2 * n:].reshape(-1, m, 2)
+    target = np.take_along_axis(lm, assign_landmarks(pos, lm)[..., None], axis=1)  # [B, n, 2]
+    if continuous_actions:
+        return np.clip(target - pos, -max_speed, max_speed).astype(np.float32).reshape(*lead, n, 2)
+    nxt = np.clip(pos[:, :, None, :] + MOVES * max_speed, -world_size, world_size)  # [B, n, 5, 2]
+    return ((nxt - target[:, :, None, :]) ** 2).sum(-1).argmin(-1).reshape(*lead, n)
+
+
+def convention_actions(observation: np.ndarray, *, n_landmarks: int, world_size: float = 2.0,
+                       max_speed: float = 0.1, continuous_actions: bool = False) -> np.ndarray:
+    """The decentralised convention "agent ``i`` heads for landmark ``i mod n_landmarks``", from observations.
+
+    ``observation [..., n_agents, obs_dim]`` (either layout: only each agent's own position and landmark block
+    are read, in float64). Discrete: the action whose move (clipped to the world) lands closest to the landmark,
+    ``[..., n_agents]`` int64; continuous: the relative position clipped to ``±max_speed``, ``[..., n_agents, 2]``
+    float32. No assignment: each agent needs only its own observation.
+
+    >>> core = Navigation(num_envs=2, seed=0)
+    >>> convention_actions(core.observe()["agents"], n_landmarks=3).shape
+    (2, 3)
+    """
+    m = n_landmarks
+    o = np.asarray(observation, dtype=np.float64)  # [*B, n, obs_dim]
+    lead, n = o.shape[:-2], o.shape[-2]
+    o = o.reshape(-1, n, o.shape[-1])
+    pos = o[:, :, :2]
+    rel = o[:, :, 2: 2 + 2 * m].reshape(-1, n, m, 2)
+    own = rel[:, np.arange(n), np.arange(n) % m]  # landmark i relative to agent i
+    if continuous_actions:
+        return np.clip(own, -max_speed, max_speed).astype(np.float32).reshape(*lead, n, 2)
+    nxt = np.clip(pos[:, :, None, :] + MOVES * max_speed, -world_size, world_size) - pos[:, :, None, :]
+    return ((nxt - own[:, :, None, :]) ** 2).sum(-1).argmin(-1).reshape(*lead, n)
 
 
 class Navigation(BatchedCore):
@@ -130,6 +211,18 @@ class Navigation(BatchedCore):
     def global_state(self):
         return np.concatenate([self.agent_pos.reshape(self.num_envs, -1),
                                self.landmark_pos.reshape(self.num_envs, -1)], axis=-1).astype(self.obs_dtype)
+
+    def oracle_actions(self, state: np.ndarray | None = None) -> np.ndarray:
+        """:func:`oracle_actions` with this core's settings, on ``state`` (default: :meth:`global_state`)."""
+        return oracle_actions(self.global_state() if state is None else state, n_agents=self.n_agents,
+                              n_landmarks=self.n_landmarks, world_size=self.world_size, max_speed=self.max_speed,
+                              continuous_actions=self.continuous_actions)
+
+    def convention_actions(self, observation: np.ndarray | None = None) -> np.ndarray:
+        """:func:`convention_actions` with this core's settings, on ``observation`` (default: :meth:`observe`)."""
+        return convention_actions(self.observe()["agents"] if observation is None else observation,
+                                  n_landmarks=self.n_landmarks, world_size=self.world_size,
+                                  max_speed=self.max_speed, continuous_actions=self.continuous_actions)
 
     def render(self, index: int = 0, size: int = 256) -> np.ndarray:
         pos = np.concatenate([self.landmark_pos[index], self.agent_pos[index]])

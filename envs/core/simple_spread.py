@@ -33,6 +33,8 @@ Card
   change applies from the next step on), ``terminate_on_success=False``, ``num_agent_neighbors=None`` (an int in
   ``[0, N−1]``), ``num_landmark_neighbors=None`` (in ``[0, N]``), ``radius=None`` (a number > 0),
   ``knn_mode="compact"`` (or ``"masked"``).
+- **Scripted policy**: :func:`oracle_actions` (also :meth:`SimpleSpread.oracle_actions`), a centralised oracle
+  on the global state; ``marl_trl.evaluation.baselines`` wraps it as a TorchRL policy.
 
 >>> core = SimpleSpread(num_envs=4, seed=0)
 >>> core.observe()["agents"].shape, core.global_state().shape
@@ -52,7 +54,11 @@ import numpy as np
 from .base import GroupInfo, check_positive_int
 from .mpe import (
     ACTION_DIM,
+    DAMPING,
+    DEFAULT_SENSITIVITY,
     DIM_C,
+    DISCRETE_MOVES,
+    DT,
     N_ACTIONS,
     MPECore,
     ParticleWorld,
@@ -63,12 +69,47 @@ from .mpe import (
     slot_count,
     slot_weights,
 )
+from .navigation import assign_landmarks
 
 AGENT_SIZE = 0.15  #: agent radius
 LANDMARK_SIZE = 0.05  #: landmark radius (mpe2's Entity default)
 AGENT_COLOR = np.array([0.35, 0.35, 0.85])
 LANDMARK_COLOR = np.array([0.25, 0.25, 0.25])
 CAPTURE_RADIUS = 0.1  #: an agent this close to a landmark covers it (terminate_on_success)
+
+
+def oracle_actions(state: np.ndarray, *, n_agents: int, continuous_actions: bool = False) -> np.ndarray:
+    """The centralised oracle's actions from global states ``state [..., N · full obs_dim]`` (:meth:`global_state`).
+
+    Each call assigns the agents to landmarks (:func:`~envs.core.navigation.assign_landmarks`) and steers every
+    agent towards its own by its predicted *resting* point ``p + v·dt + v'·dt·Σ_k (1 − damping)^k`` (after this
+    step and free coasting under damping, ``v'`` the velocity after this step's force), so it brakes instead of
+    overshooting. Discrete: the action whose resting point is closest to the landmark, ``[..., N]`` int64;
+    continuous: the force that puts the resting point on the landmark, clipped to ``[-1, 1]`` per axis and split
+    into mpe2's 5-vector, ``[..., N, 5]`` float32. It ignores collisions, so it is a strong reference, not the
+    optimum. The state is read in float64; ``n_agents`` is the core's ``N``.
+
+    >>> core = SimpleSpread(num_envs=2, seed=0)
+    >>> oracle_actions(core.global_state(), n_agents=3).shape
+    (2, 3)
+    """
+    n = n_agents
+    s = np.asarray(state, dtype=np.float64)
+    lead = s.shape[:-1]
+    obs = s.reshape(-1, n, s.shape[-1] // n)  # global state = every agent's full observation
+    vel, pos = obs[:, :, 0:2], obs[:, :, 2:4]
+    lm = obs[:, 0, 4: 4 + 2 * n].reshape(-1, n, 2) + pos[:, :1, :]  # landmark absolute positions
+    target = np.take_along_axis(lm, assign_landmarks(pos, lm)[..., None], axis=1)
+    coast = DT / DAMPING  # dt · Σ_k (1 − damping)^k / dt
+    drift = pos + vel * DT + vel * (1 - DAMPING) * coast  # resting point with no force
+    if continuous_actions:
+        u = np.clip((target - drift) / (DEFAULT_SENSITIVITY * DT * coast), -1.0, 1.0)  # [B, n, 2]
+        act = np.zeros(u.shape[:-1] + (ACTION_DIM,))
+        act[..., 1], act[..., 2] = np.maximum(-u[..., 0], 0), np.maximum(u[..., 0], 0)
+        act[..., 3], act[..., 4] = np.maximum(-u[..., 1], 0), np.maximum(u[..., 1], 0)
+        return act.astype(np.float32).reshape(*lead, n, ACTION_DIM)
+    rest = drift[:, :, None, :] + DISCRETE_MOVES * DEFAULT_SENSITIVITY * DT * coast  # [B, n, 5, 2]
+    return ((rest - target[:, :, None, :]) ** 2).sum(-1).argmin(-1).reshape(*lead, n)
 
 
 class SimpleSpread(MPECore):
@@ -177,6 +218,11 @@ class SimpleSpread(MPECore):
 
     def global_state(self):
         return self._apply(self._obs_m)
+
+    def oracle_actions(self, state: np.ndarray | None = None) -> np.ndarray:
+        """:func:`oracle_actions` with this core's settings, on ``state`` (default: :meth:`global_state`)."""
+        return oracle_actions(self.global_state() if state is None else state, n_agents=self.N,
+                              continuous_actions=self.continuous_actions)
 
     def global_state_from(self, obs):
         if not self.visibility.full:

@@ -1,11 +1,15 @@
-"""Algorithms built from TorchRL parts; this package only re-exports (the public API is unchanged).
+"""Algorithms built from TorchRL parts: one file per algorithm, each with its config class, its builder and its
+registry entry; the registry on top.
 
-- :mod:`.parts` — the contract every builder returns (``AlgorithmParts``, ``AlgorithmSpec``) and shared pieces.
+- :mod:`.iql`, :mod:`.vdn`, :mod:`.qmix`, :mod:`.qplex`, :mod:`.qtran`, :mod:`.wqmix` (OW-/CW-QMIX) — the
+  value-decomposition family; what they share (the common fields, the plumbing to replayed team-reward data) is
+  :mod:`.qlearning`.
+- :mod:`.mappo` (MAPPO, IPPO), :mod:`.maddpg` (MADDPG, IDDPG), :mod:`.masac` (MASAC, ISAC), :mod:`.coma` (COMA).
+- :mod:`.base` — the contract every builder returns (:class:`AlgorithmParts`, :class:`AlgorithmSpec`).
 - :mod:`.groups` — per-group plans and fixed policies.
-- :mod:`.registry` — the explicit ``ALGORITHMS`` dict, compatibility checks, ``build``.
-- :mod:`.value` (IQL, VDN, QMIX), :mod:`.successors` (QPLEX, QTRAN, OW-/CW-QMIX, on the value family's config and
-  agents), :mod:`.mappo` (MAPPO, IPPO), :mod:`.maddpg` (MADDPG, IDDPG), :mod:`.masac` (MASAC, ISAC),
-  :mod:`.coma` (COMA): one family each, its config beside its builders.
+- :mod:`.registry` — the explicit ``ALGORITHMS`` dict, compatibility checks, :func:`build`, checkpoints' policies.
+
+Networks live in :mod:`marl_trl.nn`, the losses TorchRL lacks in :mod:`marl_trl.objectives`.
 
 >>> from marl_trl.algorithms import list_algorithms
 >>> list_algorithms()  # doctest: +NORMALIZE_WHITESPACE
@@ -13,15 +17,23 @@
  'vdn']
 """
 
-from ..nn import AgentIdEncoder, AgentNet, CentralNet, GumbelSoftmaxAction
-from .base import AlgorithmParts, AlgorithmSpec, action_space_of, make_optimizer, sum_losses
+from ..environments import action_space_of
+from .base import AlgorithmParts, AlgorithmSpec, make_optimizer, sum_losses
+from .coma import COMAConfig, build_coma
 from .groups import FIXED_POLICIES, is_fixed, make_fixed_policy
+from .iql import IQLConfig, build_iql
 from .maddpg import DDPGConfig, build_iddpg, build_maddpg
 from .mappo import PPOConfig, build_ippo, build_mappo
+from .masac import SACConfig, build_isac, build_masac
+from .qlearning import QLearningConfig
+from .qmix import QMIXConfig, build_qmix
+from .qplex import QPLEXConfig, build_qplex
+from .qtran import QTRANConfig, build_qtran
 from .registry import (
     ALGORITHMS,
     build,
     check_compatible,
+    config_from_checkpoint,
     default_config,
     get_spec,
     list_algorithms,
@@ -30,11 +42,13 @@ from .registry import (
     resolve_algorithm,
     resolve_preset,
 )
-from .value import ValueConfig, build_iql, build_qmix, build_vdn, make_q_policy, make_target_updater
+from .vdn import VDNConfig, build_vdn
+from .wqmix import WQMIXConfig, build_cw_qmix, build_ow_qmix
 
-__all__ = ["ALGORITHMS", "FIXED_POLICIES", "AgentIdEncoder", "AgentNet", "AlgorithmParts", "AlgorithmSpec",
-           "CentralNet", "DDPGConfig", "GumbelSoftmaxAction", "PPOConfig", "ValueConfig", "action_space_of", "build",
-           "build_iddpg", "build_ippo", "build_iql", "build_maddpg", "build_mappo", "build_qmix", "build_vdn",
-           "check_compatible", "default_config", "get_spec", "is_fixed", "list_algorithms", "make_fixed_policy",
-           "make_optimizer", "make_q_policy", "make_target_updater", "policy_from_checkpoint", "register_algorithm",
-           "resolve_algorithm", "resolve_preset", "sum_losses"]
+__all__ = ["ALGORITHMS", "FIXED_POLICIES", "AlgorithmParts", "AlgorithmSpec", "COMAConfig", "DDPGConfig", "IQLConfig",
+           "PPOConfig", "QLearningConfig", "QMIXConfig", "QPLEXConfig", "QTRANConfig", "SACConfig", "VDNConfig",
+           "WQMIXConfig", "action_space_of", "build", "build_coma", "build_cw_qmix", "build_iddpg", "build_ippo",
+           "build_iql", "build_isac", "build_maddpg", "build_mappo", "build_masac", "build_ow_qmix", "build_qmix",
+           "build_qplex", "build_qtran", "build_vdn", "check_compatible", "config_from_checkpoint", "default_config",
+           "get_spec", "is_fixed", "list_algorithms", "make_fixed_policy", "make_optimizer", "policy_from_checkpoint",
+           "register_algorithm", "resolve_algorithm", "resolve_preset", "sum_losses"]

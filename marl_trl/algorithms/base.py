@@ -17,19 +17,15 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
-from torchrl.data import Binary, Bounded, Categorical, MultiCategorical, MultiOneHot, OneHot, TensorSpec, Unbounded
 from torchrl.envs import EnvBase
 from torchrl.objectives import LossModule
 
 from ..config import OPTIMIZERS
-from ..environments import episode_limit
-from ..nn import AgentNet, MultiAgentGRU
-from ..nn.communication import CommAgentNet
-from ..nn.recurrent import MultiAgentGRUModule, SequenceChunks
+from ..environments import action_space_of, episode_limit
+from ..nn.recurrent import SequenceChunks
 
 __all__ = ["AlgorithmParts", "AlgorithmSpec", "Chain", "ScheduleGroup", "UpdaterGroup", "action_space_of",
-           "advance_schedule", "agent_net", "identity", "in_sequences", "make_optimizer", "recurrent_agent_module",
-           "sequence_length", "sum_losses"]
+           "advance_schedule", "identity", "in_sequences", "make_optimizer", "sequence_length", "sum_losses"]
 
 
 def identity(tensordict: TensorDictBase) -> TensorDictBase:
@@ -184,26 +180,6 @@ class AlgorithmSpec:
         return self.config_spaces(config)
 
 
-def action_space_of(spec: TensorSpec) -> str:
-    """Name of the action space of ``spec``, the vocabulary of :attr:`AlgorithmSpec.action_spaces`.
-
-    ``"discrete"`` (``Categorical``: integer actions), ``"continuous"`` (floating ``Bounded``/``Unbounded``),
-    ``"one-hot"`` (``OneHot``), else the spec's class name (e.g. ``"MultiCategorical"``).
-
-    >>> action_space_of(Categorical(5, shape=(3,))), action_space_of(Bounded(-1.0, 1.0, shape=(3, 2)))
-    ('discrete', 'continuous')
-    """
-    if isinstance(spec, (MultiCategorical, MultiOneHot, Binary)):
-        return type(spec).__name__
-    if isinstance(spec, Categorical):
-        return "discrete"
-    if isinstance(spec, OneHot):
-        return "one-hot"
-    if isinstance(spec, (Bounded, Unbounded)) and spec.dtype.is_floating_point:
-        return "continuous"
-    return type(spec).__name__
-
-
 #: the (annealed value, its end, its start) attributes of TorchRL's exploration modules: ``EGreedyModule`` and
 #: ``OrnsteinUhlenbeckProcessModule`` anneal ``eps``, ``AdditiveGaussianModule`` anneals ``sigma``
 _ANNEALED = (("eps", "eps_end", "eps_init"), ("sigma", "sigma_end", "sigma_init"))
@@ -260,25 +236,6 @@ class UpdaterGroup:
             updater.step()
 
 
-def agent_net(cfg: Any, env: EnvBase, in_features: int, n_outputs: int, n_agents: int, *,
-              comm: bool = False) -> AgentNet | CommAgentNet:
-    """The per-agent :class:`~marl_trl.nn.AgentNet` of a config's network fields (``agent_id``,
-    ``share_params``, ``hidden_sizes``, ``activation``) on ``env``'s device: every actor and per-agent critic.
-
-    With ``comm=True`` (an actor or Q-network, whose agents may talk) and a config that sets ``comm``
-    (:class:`~marl_trl.config.CommFields`), a :class:`~marl_trl.nn.communication.CommAgentNet` instead."""
-    kind = getattr(cfg, "comm", None) if comm else None
-    if kind is None:
-        return AgentNet(in_features, n_outputs, n_agents, agent_id=cfg.agent_id, share_params=cfg.share_params,
-                        hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
-    return CommAgentNet(in_features, n_outputs, n_agents, comm=kind, rounds=cfg.comm_rounds,
-                        key_dim=cfg.comm_key_dim, qk_norm=cfg.comm_qk_norm,
-                        hear_self=cfg.comm_hear_self, comm_range=cfg.comm_range,
-                        position_index=cfg.comm_position,
-                        hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class,
-                        agent_id=cfg.agent_id, share_params=cfg.share_params, device=env.device)
-
-
 def sequence_length(env: EnvBase, cfg: Any) -> int | None:
     """Steps per learnt sequence (``cfg.seq_len``, else the env's episode limit) of a config that learns from
     sequences (GRU agents, or TD(λ) targets), ``None`` for one that learns from transitions; an env that declares no
@@ -304,11 +261,3 @@ def in_sequences(process_batch: Callable, env: EnvBase, cfg: Any) -> tuple[Calla
     return Chain(process_batch, SequenceChunks(seq_len)), seq_len
 
 
-def recurrent_agent_module(cfg: Any, env: EnvBase, group: str, in_features: int, n_outputs: int,
-                           out_key) -> MultiAgentGRUModule:
-    """The keyed :class:`~marl_trl.nn.recurrent.MultiAgentGRUModule` of a config's GRU fields (``gru_hidden``,
-    ``agent_id``, ``share_params``, ``activation``) reading ``(group, "observation")`` and writing ``out_key``."""
-    n_agents = env.full_action_spec_unbatched[group, "action"].shape[0]
-    net = MultiAgentGRU(in_features, n_outputs, n_agents, hidden_size=cfg.gru_hidden, agent_id=cfg.agent_id,
-                        share_params=cfg.share_params, activation_class=cfg.activation_class, device=env.device)
-    return MultiAgentGRUModule(net, group, out_key=out_key)

@@ -64,18 +64,19 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import EnvBase
 from torchrl.envs.transforms import Compose, ExcludeTransform, InitTracker
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs.utils import ExplorationType
 from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from ..config import LOSS_FUNCTIONS, ConfigBase
-from ..nn import CentralNet, GumbelSoftmaxAction, OneHotActions
+from ..environments import action_space_of
+from ..nn import GumbelSoftmaxAction, agent_net, make_critic
+from ..objectives import JointDDPGLoss
 from ..transforms import GroupDoneFlags
-from .base import AlgorithmParts, AlgorithmSpec, ScheduleGroup, UpdaterGroup, action_space_of, agent_net
+from .base import AlgorithmParts, AlgorithmSpec, ScheduleGroup, UpdaterGroup
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
 
-__all__ = ["SPECS", "DDPGConfig", "GroupOUNoise", "JointDDPGLoss", "build_iddpg", "build_maddpg", "make_critic",
-           "make_ddpg_actor"]
+__all__ = ["SPECS", "DDPGConfig", "GroupOUNoise", "build_iddpg", "build_maddpg", "make_ddpg_actor"]
 
 _DISCRETE_MODES = ("gumbel", "none")
 _NOISES = ("gaussian", "ou")
@@ -138,12 +139,6 @@ class DDPGConfig(ConfigBase):
         check_group_algorithms(self, FAMILY)
 
 
-# -------------------------------------------------------------------------------------------------------- modules
-def _critic_action_key(env: EnvBase, group: str) -> tuple[str, str]:
-    discrete = action_space_of(env.full_action_spec_unbatched[group, "action"]) == "discrete"
-    return (group, "action_onehot") if discrete else (group, "action")
-
-
 def make_ddpg_actor(env: EnvBase, group: str, cfg: DDPGConfig) -> TensorDictSequential:
     """Deterministic decentralised actor of ``group`` (``TanhModule`` or :class:`GumbelSoftmaxAction` head).
 
@@ -171,73 +166,6 @@ def make_ddpg_actor(env: EnvBase, group: str, cfg: DDPGConfig) -> TensorDictSequ
     param = TensorDictModule(net, in_keys=[obs_key], out_keys=[(group, "action_param")])
     return TensorDictSequential(param, TanhModule(in_keys=[(group, "action_param")], out_keys=[(group, "action")],
                                                   spec=spec))
-
-
-def make_critic(env: EnvBase, group: str, cfg, centralised: bool, others: tuple[str, ...] = (), *,
-                own_action: bool = True) -> TensorDictModule:
-    """The critic of ``group``: per agent (IDDPG, ISAC) or centralised (MADDPG, MASAC), where the centralised input
-    ``x`` is the root ``"state"`` (else the group's joint observation) plus, stored as the env takes them, the actions
-    of the groups in ``others``.
-
-    ``own_action=True``: ``Q_i(o_i, a_i)`` / ``Q_i(x, a_1..a_n)`` ``[*B, n, 1]`` at ``(group, "state_action_value")``
-    (the group's discrete actions read as one-hots). ``own_action=False`` (discrete SAC): the values of every action of
-    agent ``i``, ``Q_i(o_i, ·)`` / ``Q_i(x, ·)`` ``[*B, n, A]`` at ``(group, "action_value")``.
-
-    >>> import envs
-    >>> env = envs.make_env("navigation", num_envs=2, seed=0)
-    >>> make_critic(env, "agents", DDPGConfig(hidden_sizes=(8,)), True, own_action=False)(env.reset())[
-    ...     "agents", "action_value"].shape
-    torch.Size([2, 3, 5])
-    """
-    obs_dim = env.full_observation_spec_unbatched[group, "observation"].shape[-1]
-    spec = env.full_action_spec_unbatched[group, "action"]
-    n_agents = spec.shape[0]
-    act_key = _critic_action_key(env, group)
-    act_dim = spec.space.n if act_key[1] == "action_onehot" else spec.shape[-1]
-    out_key, n_out = ((group, "state_action_value"), 1) if own_action else ((group, "action_value"), act_dim)
-    own = [act_key] if own_action else []
-    if not centralised:
-        net = agent_net(cfg, env, obs_dim + (act_dim if own_action else 0), n_out, n_agents)
-        return TensorDictModule(net, in_keys=[(group, "observation"), *own], out_keys=[out_key])  # [*B, n, n_out]
-    if "state" in env.full_observation_spec.keys():
-        x_key, x_dim, per_agent = "state", env.full_observation_spec_unbatched["state"].shape[-1], False
-    else:  # no global state: the group's joint observation
-        x_key, x_dim, per_agent = (group, "observation"), n_agents * obs_dim, True
-    in_keys, in_dim = [x_key, *own], x_dim + (n_agents * act_dim if own_action else 0)
-    classes = [None] * len(in_keys)
-    for h in others:
-        h_spec = env.full_action_spec_unbatched[h, "action"]
-        discrete = action_space_of(h_spec) == "discrete"
-        in_keys.append((h, "action"))
-        in_dim += h_spec.shape[0] * (h_spec.space.n if discrete else h_spec.shape[-1])
-        classes.append(h_spec.space.n if discrete else None)
-    net = CentralNet(in_dim, n_agents, n_out, agent_inputs=(per_agent, *[True] * (len(in_keys) - 1)),
-                     hidden_sizes=cfg.hidden_sizes, activation_class=cfg.activation_class, device=env.device)
-    if any(k is not None for k in classes):
-        net = OneHotActions(net, tuple(classes))
-    return TensorDictModule(net, in_keys=in_keys, out_keys=[out_key])  # [*B, n, n_out]
-
-
-class JointDDPGLoss(DDPGLoss):
-    """``DDPGLoss`` of one group whose centralised critic also reads other groups' actions ``(h, "action")``.
-
-    The actor loss uses the other groups' actions as stored (the MADDPG paper's update); for the TD target, before
-    TorchRL's value loss, it writes every other group's next action ``("next", h, "action")``: the target actor's
-    greedy action for a learning group, the fixed policy's for a fixed one, so the target is
-    ``Q'_i(x', μ'_1(o'_1) .. μ'_N(o'_N))``. ``next_actors`` maps each other group to ``next_td -> action``; the
-    builder sets it once every group's loss exists.
-    """
-
-    def __init__(self, *args, next_actors: dict | None = None, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.next_actors = dict(next_actors or {})
-
-    def loss_value(self, tensordict: TensorDictBase):
-        nxt = tensordict.get("next")
-        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            for h, act in self.next_actors.items():
-                nxt.set((h, "action"), act(nxt))
-        return super().loss_value(tensordict)
 
 
 class _TargetAction:

@@ -63,27 +63,19 @@ from dataclasses import dataclass, field
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
-from torch import nn
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import EnvBase
-from torchrl.modules import PopArtValueNorm, ProbabilisticActor, TanhNormal
+from torchrl.modules import PopArtValueNorm
 from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
 from ..config import LOSS_FUNCTIONS, CommFields, ConfigBase, RecurrentFields
 from ..environments import group_map
-from ..nn import AgentStateNet, CentralNet, Denormalized
-from .base import (
-    AlgorithmParts,
-    AlgorithmSpec,
-    action_space_of,
-    agent_net,
-    in_sequences,
-    recurrent_agent_module,
-)
+from ..nn import AgentStateNet, CentralNet, Denormalized, agent_net, make_ppo_actor
+from .base import AlgorithmParts, AlgorithmSpec, in_sequences
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
 
-__all__ = ["SPECS", "ComputeAdvantages", "PPOConfig", "build_ippo", "build_mappo", "make_ppo_actor"]
+__all__ = ["SPECS", "ComputeAdvantages", "PPOConfig", "build_ippo", "build_mappo"]
 
 _CRITIC_INPUTS = ("state", "observations", "agent_specific")
 FAMILY = ("ippo", "mappo")  #: the algorithms a PPOConfig trains (and a per-group plan may mix)
@@ -142,45 +134,6 @@ class PPOConfig(ConfigBase, RecurrentFields, CommFields):
         self.check_recurrence()
         self.check_comm()
         check_group_algorithms(self, FAMILY)
-
-
-# -------------------------------------------------------------------------------------------------------- modules
-def make_ppo_actor(env: EnvBase, group: str, cfg: PPOConfig) -> ProbabilisticActor:
-    """Stochastic decentralised actor of ``group``: ``Categorical`` (discrete) or ``TanhNormal`` (continuous).
-
-    >>> import envs
-    >>> env = envs.make_env("navigation", num_envs=4, seed=0, continuous_actions=True)
-    >>> td = make_ppo_actor(env, "agents", PPOConfig(hidden_sizes=(8,)))(env.reset())
-    >>> td["agents", "action"].shape, td["agents", "action_log_prob"].shape
-    (torch.Size([4, 3, 2]), torch.Size([4, 3]))
-    """
-    obs_dim = env.full_observation_spec_unbatched[group, "observation"].shape[-1]
-    spec = env.full_action_spec_unbatched[group, "action"]  # [n] Categorical or [n, A] Bounded
-    n_agents = spec.shape[0]
-    continuous = action_space_of(spec) == "continuous"
-    n_out = 2 * spec.shape[-1] if continuous else spec.space.n
-    obs_key = (group, "observation")
-    if cfg.agent_net == "gru":
-        out_key = (group, "loc_scale") if continuous else (group, "logits")
-        recurrent = recurrent_agent_module(cfg, env, group, obs_dim, n_out, out_key=out_key)
-        recurrent.module.scale_last_layer(cfg.policy_head_gain)
-        params = TensorDictSequential(recurrent, TensorDictModule(
-            NormalParamExtractor(), in_keys=[out_key], out_keys=[(group, "loc"), (group, "scale")])) \
-            if continuous else recurrent
-    else:
-        net = agent_net(cfg, env, obs_dim, n_out, n_agents, comm=True)
-        net.scale_last_layer(cfg.policy_head_gain)
-        params = TensorDictModule(nn.Sequential(net, NormalParamExtractor()) if continuous else net,
-                                  in_keys=[obs_key],
-                                  out_keys=[(group, "loc"), (group, "scale")] if continuous else [(group, "logits")])
-    if continuous:
-        return ProbabilisticActor(params, in_keys=[(group, "loc"), (group, "scale")], out_keys=[(group, "action")],
-                                  spec=spec, distribution_class=TanhNormal,
-                                  distribution_kwargs={"low": spec.space.low, "high": spec.space.high},
-                                  return_log_prob=True, log_prob_key=(group, "action_log_prob"))
-    return ProbabilisticActor(params, in_keys=[(group, "logits")], out_keys=[(group, "action")], spec=spec,
-                              distribution_class=torch.distributions.Categorical, return_log_prob=True,
-                              log_prob_key=(group, "action_log_prob"))
 
 
 def _make_critic(env: EnvBase, group: str, cfg: PPOConfig, centralised: bool, value_norm) -> TensorDictModule:

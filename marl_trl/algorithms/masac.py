@@ -46,23 +46,22 @@ import math
 from dataclasses import dataclass, field
 
 import torch
-from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.envs.transforms import Compose, ExcludeTransform
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import DiscreteSACLoss, SACLoss, SoftUpdate, ValueEstimators
 
 from ..config import LOSS_FUNCTIONS, ConfigBase
+from ..environments import action_space_of
+from ..nn import agent_net, make_critic
+from ..objectives import JointDiscreteSACLoss, JointSACLoss
 from ..transforms import GroupDoneFlags
-from .base import AlgorithmParts, AlgorithmSpec, UpdaterGroup, action_space_of, agent_net
+from .base import AlgorithmParts, AlgorithmSpec, UpdaterGroup
 from .groups import check_group_algorithms, group_plan, is_fixed, make_fixed_policy
-from .maddpg import make_critic
 
-__all__ = ["SPECS", "JointDiscreteSACLoss", "JointSACLoss", "SACConfig", "build_isac", "build_masac",
-           "make_sac_actor"]
+__all__ = ["SPECS", "SACConfig", "build_isac", "build_masac", "make_sac_actor"]
 
 FAMILY = ("isac", "masac")  #: the algorithms a SACConfig trains (and a per-group plan may mix)
 
@@ -139,38 +138,6 @@ def make_sac_actor(env: EnvBase, group: str, cfg: SACConfig) -> ProbabilisticAct
                               distribution_class=torch.distributions.Categorical)
 
 
-class _NextActions:
-    """Writes the other groups' next actions ``("next", h, "action")`` before the TD target: sampled from each
-    learning group's current actor, or its fixed policy's; ``next_actors`` maps ``h`` to a policy module. The
-    builder fills it once every group's loss exists."""
-
-    def __init__(self, *args, next_actors: dict | None = None, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.next_actors = dict(next_actors or {})
-
-    def fill_next_actions(self, tensordict: TensorDictBase) -> None:
-        nxt = tensordict.get("next")
-        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            for h, policy in self.next_actors.items():
-                nxt.set((h, "action"), policy(nxt.select(*policy.in_keys, strict=False)).get((h, "action")))
-
-
-class JointSACLoss(_NextActions, SACLoss):
-    """``SACLoss`` of one group whose centralised critics also read other groups' actions ``(h, "action")``."""
-
-    def qvalue_v2_loss(self, tensordict: TensorDictBase):
-        self.fill_next_actions(tensordict)
-        return super().qvalue_v2_loss(tensordict)
-
-
-class JointDiscreteSACLoss(_NextActions, DiscreteSACLoss):
-    """``DiscreteSACLoss`` of one group whose centralised critics also read other groups' actions."""
-
-    def qvalue_loss(self, tensordict: TensorDictBase):
-        self.fill_next_actions(tensordict)
-        return super().qvalue_loss(tensordict)
-
-
 def _make_loss(env: EnvBase, group: str, cfg: SACConfig, centralised: bool, others: tuple[str, ...], actor):
     spec = env.full_action_spec_unbatched[group, "action"]
     discrete = action_space_of(spec) == "discrete"
@@ -206,7 +173,7 @@ def _build_sac(env: EnvBase, cfg: SACConfig, default: str) -> AlgorithmParts:
         others = tuple(h for h in plan if h != g) if centralised and cfg.critic_actions == "all" else ()
         losses[g] = _make_loss(env, g, cfg, centralised, others, policies[g])
     for g, loss in losses.items():  # every actor exists now: wire the other groups' next actions
-        if isinstance(loss, _NextActions):
+        if isinstance(loss, (JointSACLoss, JointDiscreteSACLoss)):
             loss.next_actors = {h: policies[h] for h in plan if h != g}
     policy = TensorDictSequential(*policies.values())
     return AlgorithmParts(

@@ -15,6 +15,7 @@ modules here) and :func:`build`.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import os
 from collections.abc import Mapping
 from typing import Any
@@ -26,18 +27,18 @@ from ..checkpoint import env_signature, load_checkpoint, load_losses
 from ..environments import group_map
 from ..presets import Preset, find_preset, get_preset
 from ..selection import BestPolicy
-from . import coma, maddpg, mappo, masac, successors, value
+from . import coma, iql, maddpg, mappo, masac, qmix, qplex, qtran, vdn, wqmix
 from .base import AlgorithmParts, AlgorithmSpec, action_space_of
 from .groups import FIXED_POLICIES, POLICY_PLACEHOLDER, PlanEntry, checkpointable_plan, group_module, is_fixed
 
-__all__ = ["ALGORITHMS", "build", "check_compatible", "default_config", "get_spec", "group_policy_from_checkpoint",
+__all__ = ["ALGORITHMS", "build", "check_compatible", "config_from_checkpoint", "default_config", "fields_users",
+           "get_spec", "group_policy_from_checkpoint",
            "list_algorithms", "merge_plan", "per_group_algorithms", "policy_from_checkpoint", "register_algorithm",
            "resolve_algorithm", "resolve_preset"]
 
 #: name -> spec, in the order the families declare them; :func:`register_algorithm` adds more.
-ALGORITHMS: dict[str, AlgorithmSpec] = {s.name: s for s in (*value.SPECS, *successors.SPECS, *mappo.SPECS,
-                                                              *maddpg.SPECS, *masac.SPECS,
-                                                              *coma.SPECS)}
+ALGORITHMS: dict[str, AlgorithmSpec] = {s.name: s for module in (iql, vdn, qmix, qplex, qtran, wqmix, mappo, maddpg,
+                                                                  masac, coma) for s in module.SPECS}
 
 
 def register_algorithm(spec: AlgorithmSpec) -> AlgorithmSpec:
@@ -65,10 +66,47 @@ def _fields(config_cls: type) -> list[str]:
 
 
 def _check_overrides(name: str, config_cls: type, overrides: dict) -> None:
-    unknown = sorted(set(overrides) - set(_fields(config_cls)))
-    if unknown:
-        raise TypeError(f"unknown config field(s) {unknown} for algorithm {name!r}; valid fields of "
-                        f"{config_cls.__name__} are {_fields(config_cls)}.")
+    """A ``TypeError`` for a field ``config_cls`` lacks: the algorithms that do use it, or the nearest valid names."""
+    fields = _fields(config_cls)
+    unknown = sorted(set(overrides) - set(fields))
+    if not unknown:
+        return
+    notes = []
+    for field_name in unknown:
+        users = fields_users(field_name)
+        if users:
+            notes.append(f"{field_name!r} is a field of {users}, not of {name!r}")
+        else:
+            close = difflib.get_close_matches(field_name, fields, n=3)
+            notes.append(f"{field_name!r} is no config field" + (f" (did you mean {close}?)" if close else ""))
+    raise TypeError(f"unknown config field(s) {unknown} for algorithm {name!r}: {'; '.join(notes)}. The valid fields "
+                    f"of {config_cls.__name__} are {fields} (marl_trl.default_config({name!r}) shows their values).")
+
+
+def fields_users(field_name: str) -> list[str]:
+    """The registered algorithms whose config has the field ``field_name``.
+
+    >>> fields_users("qplex_heads"), fields_users("double_q")
+    (['qplex'], ['iql', 'qmix', 'vdn'])
+    """
+    return [n for n, s in sorted(ALGORITHMS.items()) if field_name in _fields(s.config_cls)]
+
+
+def config_from_checkpoint(name: str, stored: Mapping) -> Any:
+    """The config of algorithm ``name`` from a checkpoint's ``config`` entry.
+
+    A checkpoint written before each algorithm had its own config (one ``ValueConfig`` served IQL, VDN, QMIX, QPLEX,
+    QTRAN and Weighted QMIX) stores fields that ``name`` never read; they are left out. Any other unknown field is a
+    ``ValueError``.
+    """
+    spec = get_spec(name)
+    fields = set(_fields(spec.config_cls))
+    extra = sorted(set(stored) - fields)
+    unused = [k for k in extra if fields_users(k)]  # a field of another algorithm: the shared config of old
+    if len(unused) != len(extra):
+        raise ValueError(f"the checkpoint's config of {name!r} has fields no algorithm has: "
+                         f"{sorted(set(extra) - set(unused))}; it was written by another marl-trl.")
+    return spec.config_cls(**{k: v for k, v in stored.items() if k in fields})
 
 
 def default_config(name: str, *, env: str | None = None, env_kwargs: dict | None = None, preset: str | None = "auto",
@@ -96,7 +134,7 @@ def default_config(name: str, *, env: str | None = None, env_kwargs: dict | None
     if chosen is None:
         return spec.config_cls(**overrides)
     try:
-        return spec.config_cls(**{**chosen.config_overrides(), **overrides})
+        return spec.config_cls(**{**chosen.config_overrides(_fields(spec.config_cls)), **overrides})
     except ValueError as exc:
         raise ValueError(f"{exc} (preset {chosen.name!r} set {chosen.config_overrides()}, the overrides "
                          f"{overrides}; pass preset=None for the generic defaults)") from None
@@ -318,16 +356,20 @@ def group_policy_from_checkpoint(path: str | os.PathLike, env: EnvBase, group: s
     return module.requires_grad_(False)
 
 
-def policy_from_checkpoint(ckpt: dict, env: EnvBase, path="checkpoint") -> tuple[TensorDictModuleBase, AlgorithmParts]:
-    """Rebuild the greedy policy stored in a loaded checkpoint (:func:`marl_trl.checkpoint.load_checkpoint`), for
-    an env of the same layout; returns ``(policy, parts)``. The policy of a run with ``keep_best`` holds the weights
-    of its best periodic evaluation (what ``train`` returned), the rest of ``parts`` the last networks."""
+def policy_from_checkpoint(ckpt: dict | str | os.PathLike, env: EnvBase,
+                           path="checkpoint") -> tuple[TensorDictModuleBase, AlgorithmParts]:
+    """Rebuild the greedy policy stored in a checkpoint (a path, or one loaded with
+    :func:`marl_trl.checkpoint.load_checkpoint`), for an env of the same layout; returns ``(policy, parts)``. The
+    policy of a run with ``keep_best`` holds the weights of its best periodic evaluation (what ``train`` returned),
+    the rest of ``parts`` the last networks."""
+    if isinstance(ckpt, (str, os.PathLike)):
+        ckpt, path = load_checkpoint(ckpt), ckpt
     spec = get_spec(ckpt["algorithm"])
     sig = env_signature(env)
     if sig != ckpt["env_signature"]:
         raise ValueError(f"checkpoint {path} was trained on an env with layout {ckpt['env_signature']}, "
                          f"but this env has {sig}.")
-    parts = build(spec.name, env, spec.config_cls(**ckpt["config"]))
+    parts = build(spec.name, env, config_from_checkpoint(spec.name, ckpt["config"]))
     load_losses(parts, ckpt, path)
     if ckpt.get("best") is not None:
         BestPolicy.from_state_dict(ckpt["best"]).restore(parts.policy)

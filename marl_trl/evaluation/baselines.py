@@ -5,13 +5,11 @@ the mean episode return of the team (per-agent mean reward summed over the episo
 :mod:`marl_trl.evaluation.episodes`).
 
 The oracle (navigation and simple_spread) is centralised: each step it assigns agents to landmarks by the Hungarian
-algorithm (minimum total distance; exact enumeration of assignments for small teams, ``scipy`` beyond) and moves
-each agent towards its landmark with the best available action:
-
-- navigation: the action whose move lands closest to the landmark (continuous: the clipped displacement);
-- simple_spread: the action whose predicted *resting* point (after the step and free coasting under damping) is
-  closest to the landmark, so it brakes instead of overshooting (continuous: the force that puts the resting point
-  on the landmark, clipped). It ignores collisions, so it is a strong reference, not the optimum.
+algorithm (minimum total distance) and moves each agent towards its landmark with the best available action; the
+"convention" (navigation) is the decentralised rule "agent i goes to landmark i". Their numpy logic lives beside
+each env's core (:func:`envs.core.navigation.oracle_actions`, :func:`envs.core.navigation.convention_actions`,
+:func:`envs.core.simple_spread.oracle_actions`, which document the rules); this module wraps them as TorchRL
+policies.
 
 >>> import marl_trl
 >>> env = marl_trl.make_env("navigation", num_envs=8, seed=0)
@@ -23,19 +21,15 @@ torch.Size([8, 25, 3, 1])
 from __future__ import annotations
 
 import functools
-import itertools
 
-import numpy as np
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs import EnvBase
 
 import envs as _envs
-from envs.core.mpe import DAMPING, DT
-from envs.core.mpe import DEFAULT_SENSITIVITY as SENSITIVITY
-from envs.core.mpe import DISCRETE_MOVES as MPE_MOVES
-from envs.core.navigation import MOVES as NAV_MOVES
+from envs.core import navigation as _navigation
+from envs.core import simple_spread as _spread
 
 from ..nn import RandomActions
 from .episodes import episode_returns, normalized
@@ -46,90 +40,28 @@ __all__ = ["ORACLE_ENVS", "baseline_returns", "make_policy", "normalized_score"]
 ORACLE_ENVS = ("navigation", "simple_spread")
 
 
-def assign(agent_pos: np.ndarray, landmark_pos: np.ndarray) -> np.ndarray:
-    """``[B, n]`` landmark index for each agent minimising the total distance.
+class _NumpyPolicy(nn.Module):
+    """Calls the numpy function ``fn(x, **kwargs)`` of an env core on the tensor ``x`` (read on the CPU)."""
 
-    ``agent_pos [B, n, 2]``, ``landmark_pos [B, m, 2]``, ``m >= n``.
-
-    >>> assign(np.array([[[0.0, 0.0], [1.0, 0.0]]]), np.array([[[1.1, 0.0], [0.1, 0.0]]])).tolist()
-    [[1, 0]]
-    """
-    dist = np.sqrt(((agent_pos[:, :, None, :] - landmark_pos[:, None, :, :]) ** 2).sum(-1))  # [B, n, m]
-    B, n, m = dist.shape
-    if n > m:
-        raise ValueError(f"the oracle needs at least as many landmarks as agents, got {n} agents and {m} landmarks.")
-    if n <= 6:  # exact: enumerate every assignment at once
-        perms = np.array(list(itertools.permutations(range(m), n)))  # [P, n]
-        cost = dist[:, np.arange(n)[None, :], perms].sum(-1)  # [B, P]
-        return perms[cost.argmin(-1)]
-    from scipy.optimize import linear_sum_assignment
-
-    return np.stack([linear_sum_assignment(d)[1] for d in dist])
-
-
-class _NavigationOracle(nn.Module):
-    def __init__(self, core) -> None:
+    def __init__(self, fn, **kwargs) -> None:
         super().__init__()
-        self.n, self.m = core.n_agents, core.n_landmarks
-        self.world, self.speed, self.continuous = core.world_size, core.max_speed, core.continuous_actions
+        self.fn, self.kwargs = fn, kwargs
 
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
-        s = state.detach().cpu().numpy().astype(np.float64)
-        lead = s.shape[:-1]
-        s = s.reshape(-1, s.shape[-1])
-        pos = s[:, : 2 * self.n].reshape(-1, self.n, 2)
-        lm = s[:, 2 * self.n:].reshape(-1, self.m, 2)
-        target = np.take_along_axis(lm, assign(pos, lm)[..., None], axis=1)  # [B, n, 2]
-        if self.continuous:
-            act = np.clip(target - pos, -self.speed, self.speed).astype(np.float32)
-            return torch.from_numpy(act.reshape(*lead, self.n, 2))
-        nxt = np.clip(pos[:, :, None, :] + NAV_MOVES * self.speed, -self.world, self.world)  # [B, n, 5, 2]
-        act = ((nxt - target[:, :, None, :]) ** 2).sum(-1).argmin(-1)
-        return torch.from_numpy(act.reshape(*lead, self.n))
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.from_numpy(self.fn(x.detach().cpu().numpy(), **self.kwargs))
 
 
-class _NavigationConvention(_NavigationOracle):
-    """Decentralised "agent i goes to landmark i": reads only each agent's own observation (no assignment)."""
-
-    def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        o = observation.detach().cpu().numpy().astype(np.float64)  # [*B, n, obs_dim]
-        lead = o.shape[:-2]
-        o = o.reshape(-1, self.n, o.shape[-1])
-        pos = o[:, :, :2]
-        rel = o[:, :, 2: 2 + 2 * self.m].reshape(-1, self.n, self.m, 2)
-        own = rel[:, np.arange(self.n), np.arange(self.n) % self.m]  # landmark i relative to agent i
-        if self.continuous:
-            return torch.from_numpy(np.clip(own, -self.speed, self.speed).astype(np.float32).reshape(*lead, self.n, 2))
-        nxt = np.clip(pos[:, :, None, :] + NAV_MOVES * self.speed, -self.world, self.world) - pos[:, :, None, :]
-        act = ((nxt - own[:, :, None, :]) ** 2).sum(-1).argmin(-1)
-        return torch.from_numpy(act.reshape(*lead, self.n))
+def _oracle(core) -> _NumpyPolicy:
+    if core.name == "navigation":
+        return _NumpyPolicy(_navigation.oracle_actions, n_agents=core.n_agents, n_landmarks=core.n_landmarks,
+                            world_size=core.world_size, max_speed=core.max_speed,
+                            continuous_actions=core.continuous_actions)
+    return _NumpyPolicy(_spread.oracle_actions, n_agents=core.N, continuous_actions=core.continuous_actions)
 
 
-class _SpreadOracle(nn.Module):
-    def __init__(self, core) -> None:
-        super().__init__()
-        self.n, self.continuous = core.N, core.continuous_actions
-        self.obs_dim = core.groups["agents"].obs_dim
-        # resting point = p + v·dt + v'·dt·Σ_k (1−damping)^k, with v' the velocity after this step's force
-        self.coast = DT / DAMPING
-
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
-        s = state.detach().cpu().numpy().astype(np.float64)
-        lead = s.shape[:-1]
-        obs = s.reshape(-1, self.n, self.obs_dim)  # global state = every agent's observation
-        vel, pos = obs[:, :, 0:2], obs[:, :, 2:4]
-        lm = obs[:, 0, 4: 4 + 2 * self.n].reshape(-1, self.n, 2) + pos[:, :1, :]  # landmark absolute positions
-        target = np.take_along_axis(lm, assign(pos, lm)[..., None], axis=1)
-        drift = pos + vel * DT + vel * (1 - DAMPING) * self.coast  # resting point with no force
-        if self.continuous:
-            u = np.clip((target - drift) / (SENSITIVITY * DT * self.coast), -1.0, 1.0)  # [B, n, 2]
-            act = np.zeros(u.shape[:-1] + (5,))
-            act[..., 1], act[..., 2] = np.maximum(-u[..., 0], 0), np.maximum(u[..., 0], 0)
-            act[..., 3], act[..., 4] = np.maximum(-u[..., 1], 0), np.maximum(u[..., 1], 0)
-            return torch.from_numpy(act.astype(np.float32).reshape(*lead, self.n, 5))
-        rest = drift[:, :, None, :] + MPE_MOVES * SENSITIVITY * DT * self.coast  # [B, n, 5, 2]
-        act = ((rest - target[:, :, None, :]) ** 2).sum(-1).argmin(-1)
-        return torch.from_numpy(act.reshape(*lead, self.n))
+def _convention(core) -> _NumpyPolicy:
+    return _NumpyPolicy(_navigation.convention_actions, n_landmarks=core.n_landmarks, world_size=core.world_size,
+                        max_speed=core.max_speed, continuous_actions=core.continuous_actions)
 
 
 def _core(env: EnvBase):
@@ -158,13 +90,12 @@ def make_policy(kind: str, env: EnvBase, seed: int | None = 0) -> TensorDictModu
         if name not in ORACLE_ENVS:
             raise ValueError(f"the oracle exists for {list(ORACLE_ENVS)} (our own envs), "
                              f"got {name or type(env).__name__}.")
-        module = _NavigationOracle(core) if name == "navigation" else _SpreadOracle(core)
-        return TensorDictModule(module, in_keys=["state"], out_keys=[("agents", "action")])
+        return TensorDictModule(_oracle(core), in_keys=["state"], out_keys=[("agents", "action")])
     if kind == "convention":
         core = _core(env)
         if getattr(core, "name", None) != "navigation":
             raise ValueError("the 'convention' baseline (agent i goes to landmark i) exists for navigation only.")
-        return TensorDictModule(_NavigationConvention(core), in_keys=[("agents", "observation")],
+        return TensorDictModule(_convention(core), in_keys=[("agents", "observation")],
                                 out_keys=[("agents", "action")])
     raise ValueError(f"unknown baseline kind {kind!r}; valid kinds are ['convention', 'oracle', 'random'].")
 

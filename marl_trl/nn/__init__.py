@@ -14,6 +14,9 @@ policies from an env's specs.
 - :mod:`.heads` — :class:`GumbelSoftmaxAction`, :class:`OneHotActions`, :class:`RandomActions`.
 - :mod:`.recurrent` — :class:`MultiAgentGRUModule` (keys and hidden state), :func:`recurrent_env`,
   :class:`SequenceChunks`.
+- :mod:`.factories` — keyed policies and critics from an env's specs and a config: :func:`make_q_policy` (the
+  one-call Q-policy of a plain TorchRL loop), :func:`make_qmixer`, :func:`make_ppo_actor`, :func:`make_critic`,
+  :func:`agent_net`, :func:`recurrent_agent_module`.
 
 >>> import torch
 >>> from marl_trl.nn import QPLEXMixer
@@ -26,6 +29,7 @@ torch.Size([4, 1])
 from .agents import AgentIdEncoder, AgentNet, MultiAgentGRU, scale_output_layer
 from .communication import COMM_KINDS, CommAgentNet, CommNet, TarMAC, neighbours
 from .critics import AgentStateNet, CentralNet, CounterfactualCritic, Denormalized
+from .factories import agent_net, make_critic, make_ppo_actor, make_q_policy, make_qmixer, recurrent_agent_module
 from .heads import GumbelSoftmaxAction, OneHotActions, RandomActions
 from .mixers import CentralMixer, DeepHyperQMixer, JointActionValue, QPLEXMixer, StateValue
 from .recurrent import HIDDEN_KEY, IS_INIT_KEY, MultiAgentGRUModule, SequenceChunks, recurrent_env, recurrent_modules
@@ -33,5 +37,6 @@ from .recurrent import HIDDEN_KEY, IS_INIT_KEY, MultiAgentGRUModule, SequenceChu
 __all__ = ["COMM_KINDS", "HIDDEN_KEY", "IS_INIT_KEY", "AgentIdEncoder", "AgentNet", "AgentStateNet", "CentralMixer",
            "CentralNet", "CommAgentNet", "CommNet", "CounterfactualCritic", "DeepHyperQMixer", "Denormalized",
            "GumbelSoftmaxAction", "JointActionValue", "MultiAgentGRU", "MultiAgentGRUModule", "OneHotActions",
-           "QPLEXMixer", "RandomActions", "SequenceChunks", "StateValue", "TarMAC", "neighbours", "recurrent_env",
+           "QPLEXMixer", "RandomActions", "SequenceChunks", "StateValue", "TarMAC", "agent_net", "make_critic",
+           "make_ppo_actor", "make_q_policy", "make_qmixer", "neighbours", "recurrent_agent_module", "recurrent_env",
            "recurrent_modules", "scale_output_layer"]

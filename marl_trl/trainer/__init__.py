@@ -10,8 +10,8 @@
 - :mod:`.reporting` — loggers, the progress bar and the learning-curve plot.
 """
 
-# RunConfig: phase 2
+from .settings import RunConfig
 from .state import RunState
 from .training import TrainResult, train
 
-__all__ = ["RunState", "TrainResult", "train"]
+__all__ = ["RunConfig", "RunState", "TrainResult", "train"]

@@ -51,12 +51,11 @@ from ..compat import shared_mem_scheme
 from ..environments import cap_episodes, make_env
 from ..evaluation.episodes import RunningReturns
 from ..nn.recurrent import recurrent_env, recurrent_modules
+from .settings import BACKENDS
 
 __all__ = ["BACKENDS", "WORKER_KEY", "Collection", "WorkerEnv", "WorkerReturns", "WorkerStamp", "check_backend",
            "make_collection", "run_collection"]
 
-#: the collection backends of ``marl_trl.train(collector=...)``
-BACKENDS = ("single", "multisync", "multiasync", "ray")
 #: the root entry a worker's env stamps on every step: which worker collected the row
 WORKER_KEY = "worker"
 #: the entry TorchRL's ``track_policy_version`` writes on every frame of an asynchronous collector

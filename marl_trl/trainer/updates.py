@@ -112,10 +112,10 @@ def learning_rate(cfg, frames: int, total_frames: int) -> float:
     It depends on the frame count alone, so a resumed run continues the same schedule (for the same
     ``total_frames``).
 
-    >>> from marl_trl.algorithms.value import ValueConfig
-    >>> [learning_rate(ValueConfig(lr=1e-3, lr_end=0.0), f, 1000) for f in (0, 250, 1000, 2000)]
+    >>> from marl_trl.algorithms import QMIXConfig
+    >>> [learning_rate(QMIXConfig(lr=1e-3, lr_end=0.0), f, 1000) for f in (0, 250, 1000, 2000)]
     [0.001, 0.00075, 0.0, 0.0]
-    >>> learning_rate(ValueConfig(lr=1e-3), 500, 1000)
+    >>> learning_rate(QMIXConfig(lr=1e-3), 500, 1000)
     0.001
     """
     end = getattr(cfg, "lr_end", None)
