@@ -178,8 +178,8 @@ def profile_iteration(iterations: int, seed: int = 0) -> dict:
     keep = range(1, len(hist) - 1)
     wall = sum(hist[k]["frames"] - hist[k - 1]["frames"] for k in keep)  # frames
     n = {k: hist[k]["frames"] - hist[k - 1]["frames"] for k in keep}
-    it_s = sum(n[k] / hist[k]["fps"] for k in keep)
-    collect_s = sum(n[k] / hist[k]["collect_fps"] for k in keep)
+    it_s = sum(n[k] / hist[k]["perf/fps"] for k in keep)
+    collect_s = sum(n[k] / hist[k]["perf/collect_fps"] for k in keep)
     spent = {name: sum(snaps[k][name] - snaps[k - 1][name] for k in keep) for name in timers.spent}
     parts = {"env_core_s": spent["core"], "env_adapter_s": spent["env"] - spent["core"], "policy_s": spent["policy"],
              "collector_other_s": collect_s - spent["env"] - spent["policy"], "gae_s": spent["gae"],

@@ -26,7 +26,7 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import TargetNetUpdater
 
 import marl_trl
-from marl_trl import training
+from marl_trl.trainer import training
 
 ALGORITHMS = ("iql", "vdn", "qmix", "qplex", "qtran", "ow_qmix", "cw_qmix")
 PHASES = ("sample", "forward", "backward", "clip", "optimiser", "target")

@@ -47,7 +47,7 @@ from tensordict import TensorDict
 
 import envs
 from envs.core.matrix import TwoStepGame, resolve_payoff
-from marl_trl.algorithms import build
+from marl_trl.algorithms import build, config_fields
 from marl_trl.trainer.offline import fit_offline, uniform_data
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -84,7 +84,7 @@ def train(name: str, game: str, seed: int, updates: int, lr_decay: bool = False,
     """
     torch.manual_seed(seed)
     env = make_game(game, EPISODES, seed)
-    parts = build(name, env, **{**RECIPE, **overrides})
+    parts = build(name, env, **{k: v for k, v in {**RECIPE, **overrides}.items() if k in config_fields(name)})
     data = uniform_data(parts, env, horizon(game))
     fit_offline(parts, data, updates, lr_decay=lr_decay)
     return parts, data

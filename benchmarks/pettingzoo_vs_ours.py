@@ -52,8 +52,8 @@ def run(contender: str, frames: int, seed: int, eval_episodes: int) -> dict:
     wall = time.perf_counter() - start
     hist = result.history
     prev = [0] + [h["frames"] for h in hist[:-1]]
-    loop_s = sum((h["frames"] - p) / h["fps"] for h, p in zip(hist, prev))  # collection + update, no evaluation
-    collect_s = sum((h["frames"] - p) / h["collect_fps"] for h, p in zip(hist, prev))
+    loop_s = sum((h["frames"] - p) / h["perf/fps"] for h, p in zip(hist, prev))  # collection + update, no evaluation
+    collect_s = sum((h["frames"] - p) / h["perf/collect_fps"] for h, p in zip(hist, prev))
     train_returns = [h["train/episode_return"] for h in hist if "train/episode_return" in h]
     return {"contender": contender, "env": "marl_trl.make_env('simple_spread', num_envs=96)" if contender == "ours"
             else f"marl_trl.wrap_pettingzoo({marl_trl.mpe2_module('simple_spread').__name__}.parallel_env(N=3, "

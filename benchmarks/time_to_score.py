@@ -23,6 +23,7 @@ import torch
 from results_io import RESULTS, append_line, machine
 
 import marl_trl
+from marl_trl.algorithms import config_fields
 from marl_trl.presets import RECIPES
 
 OUT = RESULTS / "time_to_score.jsonl"
@@ -35,7 +36,8 @@ class _Stop(Exception):
 def run(algorithm: str, seed: int, threshold: float, cap_s: float, eval_every: int, eval_episodes: int,
         recipe: str, total_frames: int, threads: int) -> dict:
     torch.set_num_threads(threads)
-    kwargs = {} if algorithm in ("mappo", "ippo") else dict(RECIPES[recipe], preset=None)
+    kwargs = {} if algorithm in ("mappo", "ippo") else dict(
+        {k: v for k, v in RECIPES[recipe].items() if k in (*config_fields(algorithm), "num_envs")}, preset=None)
     curve: list[tuple[int, float, float]] = []
     start = time.perf_counter()
 

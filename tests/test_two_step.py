@@ -18,7 +18,7 @@ import pytest
 import torch
 
 import envs
-from marl_trl.algorithms import build
+from marl_trl.algorithms import build, config_fields
 from marl_trl.trainer.offline import fit_offline, uniform_data
 
 EPISODES = 1_000
@@ -33,7 +33,7 @@ def two_step_greedy_return(name: str, seed: int, updates: int = UPDATES) -> floa
     """Train ``name`` offline on uniform two-step data, then return its greedy episode return."""
     torch.manual_seed(seed)
     env = envs.make_env("two_step", num_envs=EPISODES, seed=seed)
-    parts = build(name, env, **RECIPE)
+    parts = build(name, env, **{k: v for k, v in RECIPE.items() if k in config_fields(name)})
     fit_offline(parts, uniform_data(parts, env, steps=2), updates)  # 2 steps per episode
     with torch.no_grad():
         episode = envs.make_env("two_step", num_envs=1, seed=seed).rollout(2, parts.policy)

@@ -33,6 +33,7 @@ from .registry import (
     ALGORITHMS,
     build,
     check_compatible,
+    config_fields,
     config_from_checkpoint,
     default_config,
     get_spec,
@@ -49,6 +50,6 @@ __all__ = ["ALGORITHMS", "FIXED_POLICIES", "AlgorithmParts", "AlgorithmSpec", "C
            "PPOConfig", "QLearningConfig", "QMIXConfig", "QPLEXConfig", "QTRANConfig", "SACConfig", "VDNConfig",
            "WQMIXConfig", "action_space_of", "build", "build_coma", "build_cw_qmix", "build_iddpg", "build_ippo",
            "build_iql", "build_isac", "build_maddpg", "build_mappo", "build_masac", "build_ow_qmix", "build_qmix",
-           "build_qplex", "build_qtran", "build_vdn", "check_compatible", "config_from_checkpoint", "default_config",
-           "get_spec", "is_fixed", "list_algorithms", "make_fixed_policy", "make_optimizer", "policy_from_checkpoint",
-           "register_algorithm", "resolve_algorithm", "resolve_preset", "sum_losses"]
+           "build_qplex", "build_qtran", "build_vdn", "check_compatible", "config_fields", "config_from_checkpoint",
+           "default_config", "get_spec", "is_fixed", "list_algorithms", "make_fixed_policy", "make_optimizer",
+           "policy_from_checkpoint", "register_algorithm", "resolve_algorithm", "resolve_preset", "sum_losses"]

@@ -31,7 +31,8 @@ from . import coma, iql, maddpg, mappo, masac, qmix, qplex, qtran, vdn, wqmix
 from .base import AlgorithmParts, AlgorithmSpec, action_space_of
 from .groups import FIXED_POLICIES, POLICY_PLACEHOLDER, PlanEntry, checkpointable_plan, group_module, is_fixed
 
-__all__ = ["ALGORITHMS", "build", "check_compatible", "config_from_checkpoint", "default_config", "fields_users",
+__all__ = ["ALGORITHMS", "build", "check_compatible", "config_fields", "config_from_checkpoint", "default_config",
+           "fields_users",
            "get_spec", "group_policy_from_checkpoint",
            "list_algorithms", "merge_plan", "per_group_algorithms", "policy_from_checkpoint", "register_algorithm",
            "resolve_algorithm", "resolve_preset"]
@@ -81,6 +82,17 @@ def _check_overrides(name: str, config_cls: type, overrides: dict) -> None:
             notes.append(f"{field_name!r} is no config field" + (f" (did you mean {close}?)" if close else ""))
     raise TypeError(f"unknown config field(s) {unknown} for algorithm {name!r}: {'; '.join(notes)}. The valid fields "
                     f"of {config_cls.__name__} are {fields} (marl_trl.default_config({name!r}) shows their values).")
+
+
+def config_fields(name: str) -> list[str]:
+    """The field names of algorithm ``name``'s config, e.g. to keep of a recipe shared by several algorithms only
+    what one of them has.
+
+    >>> recipe = {"lr": 1e-3, "double_q": True, "qplex_heads": 2}
+    >>> {k: v for k, v in recipe.items() if k in config_fields("qplex")}
+    {'lr': 0.001, 'qplex_heads': 2}
+    """
+    return _fields(get_spec(name).config_cls)
 
 
 def fields_users(field_name: str) -> list[str]:

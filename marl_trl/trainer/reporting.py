@@ -28,7 +28,7 @@ def show_progress(bar, record: dict, recent: list) -> None:
     """Move the tqdm ``bar`` to the record's frames; show fps, the mean of the ``recent`` training returns, epsilon
     and the last evaluation's return where the record has them."""
     bar.update(record["frames"] - bar.n)
-    post = {"fps": f"{record['fps']:.0f}"}
+    post = {"fps": f"{record['perf/fps']:.0f}"}
     if recent:
         post["ret"] = f"{sum(recent) / len(recent):.2f}"
     if "train/epsilon" in record:

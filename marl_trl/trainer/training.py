@@ -57,8 +57,7 @@ __all__ = ["TIMING_KEYS", "TrainResult", "train"]
 
 
 #: keys of a history record that depend on the machine's speed (left out when comparing runs)
-TIMING_KEYS = ("wall_time", "fps", "collect_fps", "perf/fps", "perf/collect_fps", "perf/sync_s", "perf/policy_lag",
-               "perf/policy_lag_max")
+TIMING_KEYS = ("wall_time", "perf/fps", "perf/collect_fps", "perf/sync_s", "perf/policy_lag", "perf/policy_lag_max")
 
 
 
@@ -214,8 +213,8 @@ def _iteration(loop: Loop, batch: TensorDictBase, t_iter: float) -> dict:
     if eps is not None:
         record["train/epsilon"] = float(eps)
     t_done = time.perf_counter()
-    record["collect_fps"] = record["perf/collect_fps"] = n / max(t_collected - t_iter, 1e-9)
-    record["fps"] = record["perf/fps"] = n / max(t_done - t_iter, 1e-9)
+    record["perf/collect_fps"] = n / max(t_collected - t_iter, 1e-9)
+    record["perf/fps"] = n / max(t_done - t_iter, 1e-9)
     if loop.eval_env is not None and loop.due(loop.eval_every, run.frames - n):
         res = evaluate_policy(parts.policy, loop.eval_env, loop.settings.eval_episodes, loop.settings.eval_seed,
                               one_per_row=run.env_name is not None, exploration=loop.settings.eval_exploration)
