@@ -1,9 +1,12 @@
-"""Command line: ``marl-trl train|eval|league|envs|algorithms|presets|demo`` (``python -m marl_trl ...`` works too).
+"""Command line: ``marl-trl train|eval|export|league|sweep|envs|algorithms|presets|demo`` (``python -m marl_trl ...``
+works too).
 
     marl-trl train mappo --env navigation --env-arg observe_agents=True    # the shipped preset of that triple
     marl-trl train qmix --env navigation --frames 300000 --seed 0 --log-dir runs/qmix-nav --set lr=1e-3
     marl-trl eval runs/qmix-nav/checkpoint.pt --episodes 2000
+    marl-trl export runs/qmix-nav --out qmix-nav-policy.pt     # the greedy policy alone: marl_trl.load_policy
     marl-trl league --env simple_tag --generations 4 --log-dir runs/league   # main agents, exploiters, PFSP
+    marl-trl sweep vdn qmix --env navigation --seeds 0 1 2 --frames 100000 --out runs/nav-sweep  # IQM, curves
     marl-trl envs
     marl-trl algorithms
     marl-trl presets
@@ -14,6 +17,7 @@ from __future__ import annotations
 import argparse
 import ast
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -34,42 +38,62 @@ def parse_assignment(text: str) -> tuple[str, object]:
     return key.strip(), value
 
 
+def _train_epilog() -> str:
+    from .algorithms import get_spec, list_algorithms
+
+    rows = "\n".join(f"  {n:8s} {get_spec(n).description}" for n in list_algorithms())
+    return (f"algorithms:\n{rows}\n\nmarl-trl config ALGORITHM [--env ENV] lists an algorithm's fields (--set "
+            f"KEY=VALUE);\nthe run folder keeps config.json, the checkpoint, logs, the curve and result.json.")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="marl-trl", description="Multi-agent RL on TorchRL.")
     p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
+    noise = p.add_mutually_exclusive_group()
+    noise.add_argument("--quiet", "-q", action="store_true", help="warnings and errors only, no progress bar")
+    noise.add_argument("--verbose", "-v", action="store_true", help="debug messages too")
     sub = p.add_subparsers(dest="command", required=True)
 
-    t = sub.add_parser("train", help="train an algorithm on an env")
-    t.add_argument("algorithm")
-    t.add_argument("--env", default=None,
-                   help="registered env (default: navigation, or the checkpoint's env with --resume)")
-    t.add_argument("--frames", type=int, default=None,
+    t = sub.add_parser("train", help="train an algorithm on an env", argument_default=argparse.SUPPRESS,
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_train_epilog())
+    t.add_argument("algorithm", nargs="?", help="a registered algorithm (below); optional with --config")
+    t.add_argument("--config", help="a run's config.json (or its folder): train that run again")
+    t.add_argument("--env", help="registered env (default: navigation, or the checkpoint's env with --resume)")
+    t.add_argument("--frames", type=int, dest="total_frames",
                    help="total env frames (default: the preset's, else 300000)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--num-envs", type=int, default=None, help="batched envs (default: the preset's, else 64)")
-    t.add_argument("--preset", default="auto",
-                   help="'auto' (the measured preset of algorithm/env/env args, if any), 'none', or a preset name")
-    t.add_argument("--log-dir", default=None)
-    t.add_argument("--env-arg", action="append", default=[], type=parse_assignment, metavar="KEY=VALUE",
+    t.add_argument("--seed", type=int, help="seed of torch, the env and the replay sampling (default 0)")
+    t.add_argument("--num-envs", type=int, help="batched envs (default: the preset's, else 50)")
+    t.add_argument("--preset", help="'auto' (default: the measured preset of algorithm/env/env args, if any), "
+                                    "'none', or a preset name (marl-trl presets)")
+    t.add_argument("--log-dir", help="the run folder (default: runs/<algorithm>-<env>-<time>-seed<s>; 'none' keeps "
+                                     "nothing)")
+    t.add_argument("--env-arg", action="append", type=parse_assignment, metavar="KEY=VALUE", dest="env_kwargs",
                    help="env argument (repeatable), e.g. --env-arg observe_agents=True")
-    t.add_argument("--set", action="append", default=[], type=parse_assignment, metavar="KEY=VALUE",
-                   help="algorithm config override (repeatable)")
-    t.add_argument("--eval-episodes", type=int, default=100)
-    t.add_argument("--eval-every", type=int, default=None,
+    t.add_argument("--set", action="append", type=parse_assignment, metavar="KEY=VALUE", dest="overrides",
+                   help="algorithm config field (repeatable; marl-trl config ALGORITHM lists them)")
+    t.add_argument("--eval-episodes", type=int, help="episodes of every periodic evaluation (default 100)")
+    t.add_argument("--eval-every", type=int,
                    help="frames between periodic evaluations (default: the preset's, else ten per run)")
-    t.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=None,
+    t.add_argument("--keep-best", action=argparse.BooleanOptionalAction,
                    help="return the policy of the best periodic evaluation, not the last (default: the preset's)")
-    t.add_argument("--checkpoint-every", type=int, default=None)
-    t.add_argument("--resume", default=None, help="checkpoint to continue from")
-    t.add_argument("--logger", default="csv", choices=["csv", "tensorboard", "none"])
-    t.add_argument("--no-progress", action="store_true")
-    t.add_argument("--collector", default="single", choices=["single", "multisync", "multiasync", "ray"],
+    t.add_argument("--checkpoint-every", type=int, help="frames between checkpoints (default: five per run)")
+    t.add_argument("--resume", help="checkpoint to continue from")
+    t.add_argument("--logger", choices=["csv", "tensorboard", "wandb", "none"],
+                   help="default csv; wandb: TorchRL's WandbLogger (WANDB_MODE=offline keeps it on disk)")
+    t.add_argument("--no-progress", action="store_false", dest="progress", help="no progress bar")
+    t.add_argument("--collector", choices=["single", "multisync", "multiasync", "ray"],
                    help="collection backend (TorchRL's Collector, MultiSync/MultiAsyncCollector, RayCollector)")
-    t.add_argument("--num-workers", type=int, default=None, help="collector workers (multi-worker backends)")
-    t.add_argument("--ray-address", default=None, help="Ray cluster address (default: a local instance)")
-    t.add_argument("--device", default=None, help="learner device, e.g. cuda (default: cpu)")
-    t.add_argument("--eval-exploration", default="deterministic",
+    t.add_argument("--num-workers", type=int, help="collector workers (multi-worker backends)")
+    t.add_argument("--ray-address", help="Ray cluster address (default: a local instance)")
+    t.add_argument("--device", help="learner device, e.g. cuda (default: cpu)")
+    t.add_argument("--eval-exploration",
                    help="how evaluations pick actions: deterministic (greedy, default) or random (sampled)")
+
+    c = sub.add_parser("config", help="an algorithm's config fields: type, default, the preset's value, meaning")
+    c.add_argument("algorithm")
+    c.add_argument("--env", default=None, help="a registered env: show the preset of (algorithm, env, env args)")
+    c.add_argument("--env-arg", action="append", default=[], type=parse_assignment, metavar="KEY=VALUE")
+    c.add_argument("--json", action="store_true", help="as JSON")
 
     e = sub.add_parser("eval", help="evaluate a checkpoint's greedy policy")
     e.add_argument("checkpoint")
@@ -95,6 +119,29 @@ def _parser() -> argparse.ArgumentParser:
     lg.add_argument("--set", action="append", default=[], type=parse_assignment, metavar="KEY=VALUE",
                     help="config override of every learner (repeatable)")
 
+    x = sub.add_parser("export", help="write a run's greedy policy alone (no replay buffer, optimiser or targets)")
+    x.add_argument("source", metavar="RUN_DIR_OR_CHECKPOINT",
+                   help="a run folder holding checkpoint.pt, or a checkpoint")
+    x.add_argument("--out", required=True, help="the policy file to write (marl_trl.load_policy(path, env) reads it)")
+
+    sw = sub.add_parser("sweep", help="train a grid of algorithms x envs x seeds, one run at a time, and summarize "
+                                      "it (IQM with bootstrap intervals, curves over seeds, marl-eval JSON)")
+    sw.add_argument("algorithms", nargs="+", metavar="ALGO")
+    sw.add_argument("--env", dest="envs", action="append", required=True, metavar="ENV",
+                    help="registered env (repeatable)")
+    sw.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training seeds (default: 0 1 2)")
+    sw.add_argument("--out", default="runs/sweep",
+                    help="folder of the run folders <algo>-<env>-seed<s>/ and summary.json, learning_curves.png, "
+                         "marl_eval.json (default: runs/sweep)")
+    sw.add_argument("--frames", type=int, default=None, help="total env frames of every run")
+    sw.add_argument("--num-envs", type=int, default=None)
+    sw.add_argument("--env-arg", action="append", default=[], type=parse_assignment, metavar="KEY=VALUE",
+                    help="env argument of every run (repeatable)")
+    sw.add_argument("--logger", default=None, choices=["csv", "tensorboard", "wandb", "none"], help="default csv")
+    sw.add_argument("--no-progress", action="store_true")
+    sw.add_argument("--set", action="append", default=[], type=parse_assignment, metavar="KEY=VALUE",
+                    help="run setting or config field of every run (repeatable), e.g. --set eval_episodes=50")
+
     sub.add_parser("envs", help="list the registered envs")
     sub.add_parser("algorithms", help="list the registered algorithms")
     pr = sub.add_parser("presets", help="list the shipped presets (what train uses by default)")
@@ -111,13 +158,40 @@ def main(argv: list[str] | None = None) -> int:
     """Run the CLI; a user's mistake (a bad value, an unknown env or field, a corrupt checkpoint) prints
     ``marl-trl: error: <message>`` and exits 2, as argparse does for its own errors (``--debug``: the traceback)."""
     parser = _parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # --quiet / --verbose anywhere on the line (``marl-trl train qmix --quiet`` as well as ``marl-trl -q train qmix``)
+    noise = [a for a in argv if a in _NOISE_FLAGS]
+    args = parser.parse_args(noise + [a for a in argv if a not in _NOISE_FLAGS])
+    _configure_logging(args)
     try:
         return _run(args)
-    except (ValueError, TypeError, FileNotFoundError, ImportError) as exc:
+    except BrokenPipeError:  # the reader went away (`| head`): no traceback, nothing more to write
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
+    except (ValueError, TypeError, FileNotFoundError, ImportError, RuntimeError, AssertionError) as exc:
         if args.debug:
             raise
-        parser.exit(2, f"{parser.prog}: error: {exc}\n")
+        message = str(exc).strip() or type(exc).__name__
+        parser.exit(2, f"{parser.prog}: error: {message}\n")
+
+
+_NOISE_FLAGS = ("--quiet", "-q", "--verbose", "-v")
+
+
+def _configure_logging(args: argparse.Namespace) -> None:
+    """marl-trl's messages to stderr, one line each (stdout is the command's result only); once per process."""
+    import logging
+
+    level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
+    logger = logging.getLogger("marl_trl")
+    if not any(getattr(h, "_marl_trl_cli", False) for h in logger.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        handler._marl_trl_cli = True
+        logger.addHandler(handler)
+        logger.propagate = False
+    logger.setLevel(level)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -148,6 +222,12 @@ def _run(args: argparse.Namespace) -> int:
                   f"  {p['result'].get('figure', '-')} [{p['result'].get('protocol', '')}]\n"
                   f"  measured by: {p['result'].get('command', '-')}")
         return 0
+    if args.command == "export":
+        from .algorithms.export import export_checkpoint
+
+        out = export_checkpoint(args.source, args.out)
+        print(json.dumps({"policy": str(out), "bytes": out.stat().st_size}))
+        return 0
     if args.command == "eval":
         out = marl_trl.evaluate(args.checkpoint, episodes=args.episodes, seed=args.seed,
                                 exploration=args.exploration)
@@ -168,21 +248,55 @@ def _run(args: argparse.Namespace) -> int:
 
         run_demo(frames=args.frames, log_dir=args.log_dir)
         return 0
-    # train
-    result = marl_trl.train(args.algorithm, env=args.env, total_frames=args.frames, seed=args.seed,
-                            num_envs=args.num_envs, log_dir=args.log_dir, env_kwargs=dict(args.env_arg),
-                            eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
-                            logger=None if args.logger == "none" else args.logger,
-                            progress=not args.no_progress, resume=args.resume, collector=args.collector,
-                            num_workers=args.num_workers, ray_address=args.ray_address, device=args.device,
-                            preset=None if args.preset.lower() == "none" else args.preset,
-                            eval_exploration=args.eval_exploration, eval_every=args.eval_every,
-                            keep_best=args.keep_best, **dict(args.set))
+    if args.command == "sweep":
+        return _sweep(args)
+    if args.command == "config":
+        print(marl_trl.describe(args.algorithm, env=args.env, env_kwargs=dict(args.env_arg),
+                                as_json=args.json))
+        return 0
+    # train: only what the command line gave (the rest: train()'s defaults, or the replayed run's)
+    given = vars(args)
+    kwargs = {k: given[k] for k in ("total_frames", "seed", "num_envs", "eval_episodes", "eval_every", "keep_best",
+                                    "checkpoint_every", "resume", "progress", "collector", "num_workers",
+                                    "ray_address", "device", "eval_exploration", "config") if k in given}
+    if "preset" in given:
+        kwargs["preset"] = None if given["preset"].lower() == "none" else given["preset"]
+    if "log_dir" in given:
+        kwargs["log_dir"] = False if given["log_dir"].lower() == "none" else given["log_dir"]
+    if "logger" in given:
+        kwargs["logger"] = None if given["logger"] == "none" else given["logger"]
+    if "env_kwargs" in given:
+        kwargs["env_kwargs"] = dict(given["env_kwargs"])
+    if args.quiet:
+        kwargs["progress"] = False
+    result = marl_trl.train(given.get("algorithm"), env=given.get("env"), **kwargs,
+                            **dict(given.get("overrides", [])))
     print(json.dumps({"eval_return": result.eval_return, "eval_std": result.eval_std,
                       "normalized_score": result.normalized_score, "preset": result.preset,
-                      "heldout": result.heldout, "checkpoint": result.checkpoint,
+                      "heldout": result.heldout, "checkpoint": result.checkpoint, "log_dir": result.log_dir,
                       "frames": result.history[-1]["frames"] if result.history else 0,
                       "selected_frames": result.selected_frames}, indent=2))
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    """``marl_trl.sweep`` with what the command line gave; the summary is stdout's one JSON document (the runs'
+    own lines go to stderr)."""
+    import contextlib
+
+    import marl_trl
+
+    kwargs = {k: v for k, v in (("total_frames", args.frames), ("num_envs", args.num_envs)) if v is not None}
+    if args.env_arg:
+        kwargs["env_kwargs"] = dict(args.env_arg)
+    if args.logger is not None:
+        kwargs["logger"] = None if args.logger == "none" else args.logger
+    if args.no_progress or args.quiet:
+        kwargs["progress"] = False
+    with contextlib.redirect_stdout(sys.stderr):
+        summary = marl_trl.sweep(args.algorithms, args.envs, args.seeds, out_dir=args.out,
+                                 **{**kwargs, **dict(args.set)})
+    print(json.dumps(summary, indent=2))
     return 0
 
 

@@ -183,3 +183,40 @@ class CommFields:
                                    f"for feed-forward agents); set agent_net='mlp' or comm=None")
         if self.comm is not None and not self.hidden_sizes:
             raise self.bad("hidden_sizes", "non-empty when comm is set (its last size is the message width)")
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """What each field of the dataclass ``cls`` means, read from the comments beside it in the source: the comment
+    lines right above a field (``#`` or ``#:``) and its trailing ``# ...``, over every dataclass in its MRO.
+
+    >>> from marl_trl.algorithms import QMIXConfig
+    >>> field_docs(QMIXConfig)["gamma"]
+    'discount of the TD(0) target'
+    """
+    import dataclasses
+    import inspect
+    import re
+
+    docs: dict[str, str] = {}
+    names = {f.name for f in dataclasses.fields(cls)}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass) or klass is object:
+            continue
+        try:
+            lines = inspect.getsource(klass).splitlines()
+        except (OSError, TypeError):
+            continue
+        above: list[str] = []
+        for line in lines:
+            stripped = line.strip()
+            if stripped.startswith("#"):
+                above.append(stripped.lstrip("#:").strip())
+                continue
+            match = re.match(r"\s+(\w+)\s*:\s*[^=]+?(?:=.*?)?(?:\s+#\s*(.*))?$", line)
+            if match and match.group(1) in names and line.startswith("    ") and not line.startswith("     "):
+                trailing = match.group(2) or ""
+                doc = " ".join(part for part in (*above, trailing) if part)
+                if doc:
+                    docs[match.group(1)] = doc
+            above = []
+    return docs

@@ -32,7 +32,6 @@ def run_demo(frames: int | None = None, log_dir: str | None = None) -> None:
     import marl_trl
 
     preset = get_preset(DEMO_PRESET)
-    log_dir = log_dir or f"runs/demo-{preset.name}"
     print("Batched rollouts, random policy, 1024 envs per batch:")
     for name, sps in rollout_table():
         print(f"  {name:14s} {sps:>12,.0f} env-steps/s")
@@ -49,7 +48,7 @@ def run_demo(frames: int | None = None, log_dir: str | None = None) -> None:
     print(f"same episodes          : random {held['random']:.2f}, oracle {held['oracle']:.2f}")
     print(f"normalized score       : {result.normalized_score:.3f} (0 = random, 1 = oracle; paired)")
     print(f"frames / wall time     : {last['frames']:,} in {last['wall_time']:.0f} s")
-    out = Path(log_dir)
+    out = Path(result.log_dir)
     print(f"checkpoint             : {result.checkpoint}")
     print(f"CSV logs               : {out / 'logs' / 'scalars'}")
     print(f"learning curve         : {out / 'learning_curve.png'}")

@@ -17,7 +17,8 @@ torch.set_num_threads(1)
 import envs  # noqa: E402
 
 #: the test extra of pyproject.toml: the suite needs all of it, so a missing package fails the run (never a skip).
-TEST_EXTRA = ("hypothesis", "importlinter", "lbforaging", "mpe2", "pytest_timeout", "ray", "tensorboard", "vmas")
+TEST_EXTRA = ("hypothesis", "importlinter", "lbforaging", "mpe2", "pytest_timeout", "ray", "tensorboard", "vmas",
+              "wandb")
 
 
 def pytest_configure(config):
@@ -84,3 +85,10 @@ def spawn_workers():
     mp.set_start_method("spawn", force=True)
     yield
     mp.set_start_method(before, force=True)
+
+
+@pytest.fixture(autouse=True)
+def _runs_in_tmp(tmp_path_factory, monkeypatch):
+    """A run without ``log_dir`` keeps a run folder under ``$MARL_TRL_RUNS``: in the tests, a temporary one (never the
+    repository's ``runs/``)."""
+    monkeypatch.setenv("MARL_TRL_RUNS", str(tmp_path_factory.mktemp("runs")))

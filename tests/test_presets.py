@@ -21,7 +21,8 @@ from marl_trl.evaluation.episodes import episode_returns
 from marl_trl.evaluation.protocol import HELDOUT_EPISODES, HELDOUT_SEED, heldout_evaluation
 from marl_trl.evaluation.stats import aggregate, iqm, stratified_bootstrap_ci
 from marl_trl.presets import PRESETS, RECIPES, RUN_SETTINGS, find_preset, get_preset
-from marl_trl.trainer.settings import DEFAULT_NUM_ENVS, DEFAULT_TOTAL_FRAMES, RunConfig, resolve_run
+from marl_trl.trainer.resolve import resolve_run
+from marl_trl.trainer.settings import DEFAULT_NUM_ENVS, DEFAULT_TOTAL_FRAMES, RunConfig
 
 
 # ----------------------------------------------------------------------------------------------- the table
@@ -77,7 +78,9 @@ def test_defaults_are_the_preset_and_explicit_arguments_win():
     p = get_preset("mappo-navigation-observe_agents")
     assert r.preset is p and (r.settings.total_frames, r.settings.num_envs) == (1_200_000, 96)
     assert (r.config.lr, r.config.frames_per_batch) == (p.settings["lr"], p.settings["frames_per_batch"])
-    assert any(m.startswith("preset mappo-navigation-observe_agents") for m in r.messages())
+    assert r.messages() == [  # one line, not the measurement note
+        "mappo: preset mappo-navigation-observe_agents (marl-trl presets shows its measured figure; preset=None for "
+        "the generic defaults)"]
     mine = resolve_run("mappo", "navigation", RunConfig(env_kwargs={"observe_agents": True}, total_frames=9600,
                                                         num_envs=32), overrides={"lr": 1e-4})
     assert (mine.settings.total_frames, mine.settings.num_envs, mine.config.lr) == (9600, 32, 1e-4)

@@ -13,7 +13,8 @@ from tensordict.nn import TensorDictModule
 import marl_trl
 from marl_trl.checkpoint import load_checkpoint
 from marl_trl.selection import BestPolicy
-from marl_trl.trainer.settings import RunConfig, resolve_run
+from marl_trl.trainer.resolve import resolve_run
+from marl_trl.trainer.settings import RunConfig
 from marl_trl.trainer.training import TIMING_KEYS
 
 EVAL_EPISODES, HELDOUT = 20, 100

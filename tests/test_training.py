@@ -152,7 +152,18 @@ def test_total_frames_round_up_to_whole_batches_and_say_so(caplog):
         result = marl_trl.train("iql", env="navigation", **{**TINY, "total_frames": 150})
     assert [h["frames"] for h in result.history] == [100, 200]
     assert [r.getMessage() for r in caplog.records] == [
+        "iql: no preset, the generic defaults; you set ['batch_size', 'buffer_size', 'frames_per_batch', "
+        "'hidden_sizes', 'updates_per_batch']",
         "total_frames 150 rounded up to 200: whole batches of frames_per_batch=100"]
+
+
+def test_a_batch_that_is_not_whole_env_steps_is_rounded_up_and_said_once(caplog):
+    with caplog.at_level("INFO", logger="marl_trl.trainer"):
+        result = marl_trl.train("iql", env="navigation", **{**TINY, "num_envs": 16, "total_frames": 224})
+    assert result.config.frames_per_batch == 112 and [h["frames"] for h in result.history] == [112, 224]
+    messages = [r.getMessage() for r in caplog.records]
+    assert "frames_per_batch 100 rounded up to 112: whole steps of num_envs=16" in messages
+    assert not any("divisible" in m for m in messages)
 
 
 def test_unknown_override_and_incompatible_env():

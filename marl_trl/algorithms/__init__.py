@@ -8,6 +8,7 @@ registry entry; the registry on top.
 - :mod:`.base` — the contract every builder returns (:class:`AlgorithmParts`, :class:`AlgorithmSpec`).
 - :mod:`.groups` — per-group plans and fixed policies.
 - :mod:`.registry` — the explicit ``ALGORITHMS`` dict, compatibility checks, :func:`build`, checkpoints' policies.
+- :mod:`.export` — policy files: the greedy policy alone (:func:`save_policy`, :func:`load_policy`).
 
 Networks live in :mod:`marl_trl.nn`, the losses TorchRL lacks in :mod:`marl_trl.objectives`.
 
@@ -20,6 +21,7 @@ Networks live in :mod:`marl_trl.nn`, the losses TorchRL lacks in :mod:`marl_trl.
 from ..environments import action_space_of
 from .base import AlgorithmParts, AlgorithmSpec, make_optimizer, sum_losses
 from .coma import COMAConfig, build_coma
+from .export import load_policy, save_policy
 from .groups import FIXED_POLICIES, is_fixed, make_fixed_policy
 from .iql import IQLConfig, build_iql
 from .maddpg import DDPGConfig, build_iddpg, build_maddpg
@@ -51,5 +53,6 @@ __all__ = ["ALGORITHMS", "FIXED_POLICIES", "AlgorithmParts", "AlgorithmSpec", "C
            "WQMIXConfig", "action_space_of", "build", "build_coma", "build_cw_qmix", "build_iddpg", "build_ippo",
            "build_iql", "build_isac", "build_maddpg", "build_mappo", "build_masac", "build_ow_qmix", "build_qmix",
            "build_qplex", "build_qtran", "build_vdn", "check_compatible", "config_fields", "config_from_checkpoint",
-           "default_config", "get_spec", "is_fixed", "list_algorithms", "make_fixed_policy", "make_optimizer",
-           "policy_from_checkpoint", "register_algorithm", "resolve_algorithm", "resolve_preset", "sum_losses"]
+           "default_config", "get_spec", "is_fixed", "list_algorithms", "load_policy", "make_fixed_policy",
+           "make_optimizer", "policy_from_checkpoint", "register_algorithm", "resolve_algorithm", "resolve_preset",
+           "save_policy", "sum_losses"]

@@ -60,7 +60,7 @@ class QLearningConfig(ConfigBase, RecurrentFields, CommFields):
     # a denser start: the batches collected within the first warmup_frames frames get warmup_updates_per_batch
     # updates each instead (0: no warm-up), so the greedy policy of the first evaluations has had more updates
     warmup_frames: int = 0
-    warmup_updates_per_batch: int = 0
+    warmup_updates_per_batch: int = 0  # updates after each warm-up batch (with warmup_frames > 0)
     eps_init: float = 1.0  # epsilon-greedy: initial probability of a uniformly random action (per agent)
     eps_end: float = 0.05  # epsilon after annealing
     eps_anneal_frames: int = 50_000  # frames over which epsilon goes linearly from eps_init to eps_end

@@ -6,6 +6,7 @@ oracle baselines, episode statistics and aggregate statistics over seeds.
   env cores in ``envs/core``).
 - :mod:`.episodes` — episode returns of batched rollouts and their summaries.
 - :mod:`.stats` — IQM and stratified-bootstrap intervals over seeds (:func:`aggregate`).
+- :mod:`.sweep_report` — what a grid of runs reports: IQM per (algorithm, env), curves over seeds, marl-eval JSON.
 """
 
 from . import baselines

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import AdditiveGaussianModule, EGreedyModule, OrnsteinUhlenbeckProcessModule
 
-__all__ = ["EXPLORATIONS", "RunningReturns", "episode_returns", "exploration_type", "group_means", "normalized",
-           "reward_groups", "summarize"]
+__all__ = ["EXPLORATIONS", "RunningReturns", "episode_returns", "exploration_type", "exploration_used", "group_means",
+           "normalized", "reward_groups", "summarize"]
 
 
 def reward_groups(env: EnvBase) -> dict[str, tuple]:
@@ -81,6 +82,37 @@ def exploration_type(name: str) -> ExplorationType:
         raise ValueError(f"exploration must be one of {list(EXPLORATIONS)}, got {name!r}: 'deterministic' evaluates "
                          f"the greedy policy, 'random' samples a stochastic actor.")
     return ExplorationType[name.upper()]
+
+
+#: modules that act only under ``ExplorationType.RANDOM`` (TorchRL's ε-greedy and action-noise modules)
+_RANDOM_ONLY = (EGreedyModule, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule)
+
+
+def exploration_used(policy: TensorDictModuleBase | None, exploration: str) -> tuple[str, str | None]:
+    """``(exploration, note)``: the exploration an evaluation of ``policy`` under ``exploration`` really runs, and why
+    it differs from the one asked for (else ``None``).
+
+    Only a distribution-sampling module (a stochastic actor's ``ProbabilisticTensorDictModule``) acts on every
+    exploration type; TorchRL's ε-greedy and noise modules act under ``"random"`` alone. A policy with neither (a
+    greedy Q-policy, a deterministic actor; uniformly random actions ignore the type too) acts as under
+    ``"deterministic"`` whatever is asked, and that is what an evaluation reports.
+
+    >>> from tensordict.nn import TensorDictModule
+    >>> greedy = TensorDictModule(torch.nn.Identity(), ["q"], ["action"])
+    >>> exploration_used(greedy, "random")[0], exploration_used(greedy, "deterministic")
+    ('deterministic', ('deterministic', None))
+    """
+    exploration_type(exploration)
+    if exploration == "deterministic" or policy is None:
+        return exploration, None
+    modules = list(policy.modules()) if hasattr(policy, "modules") else []
+    if any(isinstance(m, ProbabilisticTensorDictModule) for m in modules):
+        return exploration, None
+    if exploration == "random" and any(isinstance(m, _RANDOM_ONLY) for m in modules):
+        return exploration, None
+    which = "stochastic actor" + (", ε-greedy or noise module" if exploration == "random" else "")
+    return "deterministic", (f"exploration={exploration!r} was asked for, but this policy has no module that acts on "
+                             f"it (no {which}: e.g. a greedy Q-policy), so it acted as under 'deterministic'")
 
 
 @torch.no_grad()

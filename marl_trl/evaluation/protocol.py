@@ -25,7 +25,7 @@ from ..checkpoint import load_checkpoint
 from ..environments import cap_episodes, innermost, make_env
 from ..nn.recurrent import recurrent_env
 from . import baselines
-from .episodes import episode_returns, exploration_type, normalized, reward_groups, summarize
+from .episodes import episode_returns, exploration_type, exploration_used, normalized, reward_groups, summarize
 
 __all__ = ["HELDOUT_EPISODES", "HELDOUT_SEED", "episode_returns", "evaluate", "evaluate_policy", "heldout_evaluation",
            "reward_groups", "summarize"]
@@ -41,12 +41,17 @@ def evaluate_policy(policy: TensorDictModuleBase, env: EnvBase, episodes: int, s
     """:func:`summarize` of ``episodes`` greedy episodes of ``policy`` on ``env`` (seeded with ``seed``; sampled ones
     with ``exploration="random"``: :data:`~marl_trl.evaluation.EXPLORATIONS`); a recurrent policy's hidden state is
     carried and reset by :func:`marl_trl.nn.recurrent.recurrent_env`. A policy on another device than the (numpy, CPU)
-    env is evaluated as a CPU copy."""
+    env is evaluated as a CPU copy. ``"exploration"`` is the one really used (:func:`~.episodes.exploration_used`:
+    a greedy Q-policy asked for ``"random"`` reports ``"deterministic"``, with an ``"exploration_note"``)."""
     if any(p.device.type != "cpu" for p in policy.parameters()):
         policy = copy.deepcopy(policy).to("cpu")
     env = recurrent_env(env, policy)
-    return summarize(episode_returns(env, policy, episodes, seed=seed, one_per_row=one_per_row,
-                                     exploration=exploration))
+    out = summarize(episode_returns(env, policy, episodes, seed=seed, one_per_row=one_per_row,
+                                    exploration=exploration))
+    out["exploration"], note = exploration_used(policy, exploration)
+    if note is not None:
+        out["exploration_note"] = note
+    return out
 
 
 def heldout_evaluation(policy: TensorDictModuleBase, env_name: str, env_kwargs: dict | None = None,
@@ -70,7 +75,7 @@ def heldout_evaluation(policy: TensorDictModuleBase, env_name: str, env_kwargs: 
     env_kwargs = dict(env_kwargs or {})
     env = cap_episodes(make_env(env_name, num_envs=episodes, seed=seed, **env_kwargs), max_episode_steps, warn=False)
     out = evaluate_policy(policy, env, episodes, seed, one_per_row=True, exploration=exploration)
-    out["seed"], out["normalized_score"], out["exploration"] = seed, None, exploration
+    out["seed"], out["normalized_score"] = seed, None
     if env_name in baselines.ORACLE_ENVS and max_episode_steps is None:
         base = baselines.baseline_returns(env_name, episodes, seed, **env_kwargs)
         out["random"], out["oracle"] = base["random"], base["oracle"]
@@ -94,7 +99,8 @@ def evaluate(policy_or_checkpoint: TensorDictModuleBase | str | os.PathLike, env
         max_episode_steps: the longest episode (``marl_trl.cap_episodes``): default the env's own limit, else 1,000
             steps with a warning.
         exploration: ``"deterministic"`` (default: the greedy policy) or ``"random"`` (a stochastic actor samples
-            its actions as in training; a greedy Q-policy stays greedy): :data:`~marl_trl.evaluation.EXPLORATIONS`.
+            its actions as in training; a greedy Q-policy stays greedy, and the result says so: ``"exploration"``
+            is then ``"deterministic"``, with an ``"exploration_note"``): :data:`~marl_trl.evaluation.EXPLORATIONS`.
 
     Returns:
         ``{"mean", "std", "episodes", "normalized_score", "exploration", "mean/<group>", "std/<group>"}``, and for
@@ -120,5 +126,5 @@ def evaluate(policy_or_checkpoint: TensorDictModuleBase | str | os.PathLike, env
     inner = innermost(env)
     env_name = None if isinstance(inner, BatchedEnvBase) else getattr(getattr(inner, "core", None), "name", None)
     out = evaluate_policy(policy, cap_episodes(env, max_episode_steps), episodes, seed, exploration=exploration)
-    out["normalized_score"], out["exploration"] = baselines.normalized_score(env_name, out["mean"]), exploration
+    out["normalized_score"] = baselines.normalized_score(env_name, out["mean"])
     return out

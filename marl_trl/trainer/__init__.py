@@ -1,5 +1,6 @@
 """The trainer every algorithm shares: :func:`train`, its run settings (:class:`RunConfig`) and its parts.
 
+- :mod:`.sweeps` — :func:`sweep`: a grid of (algorithm, env, seed) runs and its summary.
 - :mod:`.training` — :func:`train` and :class:`TrainResult`: resolve, build, loop, finish.
 - :mod:`.settings` — :class:`RunConfig` (every run option, validated once) and what a call resolves to.
 - :mod:`.loop` — what the loop holds besides the run state (where and when to evaluate, log, checkpoint).
@@ -12,6 +13,7 @@
 
 from .settings import RunConfig
 from .state import RunState
+from .sweeps import sweep
 from .training import TrainResult, train
 
-__all__ = ["RunConfig", "RunState", "TrainResult", "train"]
+__all__ = ["RunConfig", "RunState", "TrainResult", "sweep", "train"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,7 @@ class Loop:
 
     def say(self, message: str) -> None:
         """One line for the user: above the progress bar, else to the log."""
-        self.bar.write(message) if self.bar is not None else log.info(message)
+        self.bar.write(message, file=sys.stderr) if self.bar is not None else log.info(message)
 
     def due(self, every: int, frames_before: int) -> bool:
         """Whether a multiple of ``every`` frames was passed since ``frames_before`` (or the run just ended)."""

@@ -1,18 +1,33 @@
-"""What a run shows: metrics through ``torchrl.record.loggers`` (CSV or TensorBoard), the learning-curve PNG, and
-the TorchRL chatter a normal run keeps out of the user's terminal. Nothing here trains or evaluates."""
+"""What a run shows: metrics through ``torchrl.record.loggers`` (CSV, TensorBoard, Weights & Biases or a given
+``Logger``), the learning-curve PNG, and the TorchRL chatter a normal run keeps out of the user's terminal. Nothing
+here trains or evaluates."""
 
 from __future__ import annotations
 
 import contextlib
 import logging
 import math
+import os
 from pathlib import Path
 
-__all__ = ["log_scalars", "make_logger", "plot_learning_curve", "quiet_torchrl", "show_progress"]
+__all__ = ["close_logger", "log_scalars", "make_logger", "plot_learning_curve", "quiet_torchrl", "show_progress"]
 
 
-def make_logger(kind: str | None, log_dir: str | None):
-    """A TorchRL ``CSVLogger`` (``kind="csv"``) or ``TensorboardLogger`` under ``log_dir``, or ``None``."""
+def make_logger(kind, log_dir: str | None):
+    """The run's logger: a given ``torchrl.record.loggers.Logger`` instance as it is; else a TorchRL ``CSVLogger``
+    (``kind="csv"``), ``TensorboardLogger`` (``"tensorboard"``) or ``WandbLogger`` (``"wandb"``) under ``log_dir``,
+    or ``None`` (no ``kind`` or no ``log_dir``).
+
+    The W&B run is named after the run folder, in project ``$WANDB_PROJECT`` (default ``marl-trl``), and follows
+    W&B's own settings: ``WANDB_MODE=offline`` keeps it on disk (``<log_dir>/wandb/offline-run-*``, no network;
+    ``wandb sync`` uploads it later). wandb is imported only here, so marl_trl imports without it."""
+    if kind is not None and not isinstance(kind, str):
+        from torchrl.record.loggers import Logger  # imports ray: only when a logger object is given
+
+        if not isinstance(kind, Logger):
+            raise TypeError(f"logger must be a name ('csv', 'tensorboard', 'wandb'), None or a "
+                            f"torchrl.record.loggers.Logger instance, got {type(kind).__name__}.")
+        return kind
     if log_dir is None or kind in (None, "none", ""):
         return None
     from torchrl.record.loggers import CSVLogger, TensorboardLogger
@@ -21,7 +36,36 @@ def make_logger(kind: str | None, log_dir: str | None):
         return CSVLogger(exp_name="logs", log_dir=log_dir)
     if kind == "tensorboard":
         return TensorboardLogger(exp_name="tensorboard", log_dir=log_dir)
-    raise ValueError(f"logger must be 'csv', 'tensorboard' or None, got {kind!r}.")
+    if kind == "wandb":
+        return _wandb_logger(log_dir)
+    raise ValueError(f"logger must be 'csv', 'tensorboard', 'wandb', None or a torchrl.record.loggers.Logger "
+                     f"instance, got {kind!r}.")
+
+
+def _wandb_logger(log_dir: str):
+    try:
+        import wandb  # noqa: F401  (TorchRL's WandbLogger imports it lazily; say how to install it here)
+    except ImportError as exc:
+        raise ImportError(f"logger='wandb' needs the wandb package, which is not installed ({exc}); install it with "
+                          f"`pip install 'marl-trl[wandb]'` (or `pip install wandb`), or use logger='csv'.") from exc
+    from torchrl.record.loggers import WandbLogger
+
+    # reinit="create_new": every run of a process (a sweep's) is its own W&B run, not the still-open previous one
+    return WandbLogger(exp_name=Path(log_dir).name, save_dir=log_dir,
+                       project=os.environ.get("WANDB_PROJECT", "marl-trl"), reinit="create_new")
+
+
+def close_logger(logger, given) -> None:
+    """End ``logger`` when the run made it (a W&B run finishes, TensorBoard's event files close); a ``Logger``
+    instance the caller ``given`` stays open: it is theirs."""
+    if logger is None or logger is given:
+        return
+    close = getattr(logger, "shutdown", None)  # TorchRL >= 0.15; older releases: the experiment's own finish/close
+    if close is None:
+        experiment = getattr(logger, "experiment", None)
+        close = getattr(experiment, "finish", None) or getattr(experiment, "close", None)
+    if close is not None:
+        close()
 
 
 def show_progress(bar, record: dict, recent: list) -> None:
@@ -65,7 +109,8 @@ def plot_learning_curve(history: list[dict], path: Path, title: str, baseline: d
     ax.set_xlabel("frames")
     ax.set_ylabel("episode return")
     ax.set_title(title)
-    ax.legend(loc="lower right", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # a run with no episode ended and no evaluation has nothing to label
+        ax.legend(loc="lower right", fontsize=8)
     fig.subplots_adjust(left=0.13, right=0.97, bottom=0.12, top=0.92)  # fixed margins: one draw, not two
     fig.savefig(path)
     return path

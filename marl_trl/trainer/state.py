@@ -49,6 +49,7 @@ class RunState:
         max_episode_steps: the episode cap the run was given (``None``: the env's own limit).
         best: the policy of the best periodic evaluation (:class:`~marl_trl.selection.BestPolicy`) of a run with
             ``keep_best``, else ``None``.
+        save_replay: whether :meth:`state_dict` holds the replay buffer (``RunConfig.save_replay``).
     """
 
     algorithm: str
@@ -66,6 +67,7 @@ class RunState:
     history: list = dataclasses.field(default_factory=list)
     max_episode_steps: int | None = None
     best: BestPolicy | None = None
+    save_replay: bool = True
 
     def state_dict(self) -> dict:
         """The checkpoint of this run (plain values and tensors only)."""
@@ -90,16 +92,18 @@ class RunState:
             "torch_rng": torch.get_rng_state(),
             "env_rng": rng_state() if callable(rng_state) else None,
             "best": self.best.state_dict() if self.best is not None else None,
+            "save_replay": self.save_replay,
         }
-        if self.buffer is not None and len(self.buffer):
+        if self.save_replay and self.buffer is not None and len(self.buffer):
             state["buffer"] = self.buffer.state_dict()
         return state
 
     def save(self, path: str | os.PathLike) -> Path:
         return save_checkpoint(path, self.state_dict())
 
-    def restore(self, ckpt: dict, path="checkpoint") -> None:
-        """Continue from ``ckpt``: counters, history, networks, optimiser, schedules, RNGs, replay buffer."""
+    def restore(self, ckpt: dict, path="checkpoint") -> list[str]:
+        """Continue from ``ckpt``: counters, history, networks, optimiser, schedules, RNGs, replay buffer; returns
+        what the user is told once (a checkpoint written with ``save_replay=False``: the buffer starts empty)."""
         if env_signature(self.env) != ckpt["env_signature"]:
             raise ValueError(f"checkpoint {path} was trained on an env with layout {ckpt['env_signature']}, "
                              f"but this env has {env_signature(self.env)}.")
@@ -115,7 +119,12 @@ class RunState:
         set_rng_state = _env_method(self.env, "set_rng_state")
         if ckpt.get("env_rng") is not None and callable(set_rng_state):
             set_rng_state(ckpt["env_rng"])
+        notes = []
         if self.buffer is not None and "buffer" in ckpt:
             self.buffer.load_state_dict(ckpt["buffer"])
+        elif self.buffer is not None and ckpt.get("save_replay") is False:
+            notes.append(f"checkpoint {path} holds no replay buffer (written with save_replay=False): the replay "
+                         f"buffer starts empty, and refills from the frames collected from now on")
         if self.best is not None and ckpt.get("best") is not None:  # a run that keeps its best goes on doing so
             self.best = BestPolicy.from_state_dict(ckpt["best"])
+        return notes

@@ -21,8 +21,10 @@ schedule, a greedy evaluation every ``eval_every`` frames on a separate env, log
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -33,15 +35,19 @@ from torchrl.envs import EnvBase
 
 from ..algorithms import AlgorithmParts, build, make_optimizer
 from ..algorithms.base import advance_schedule
+from ..algorithms.export import save_policy
 from ..algorithms.groups import PlanEntry
+from ..checkpoint import env_signature
 from ..environments import cap_episodes
 from ..evaluation.episodes import group_means
 from ..evaluation.protocol import evaluate_policy, heldout_evaluation
 from ..selection import BestPolicy
 from .collection import check_backend, run_collection
 from .loop import Loop, make_loop
-from .reporting import log_scalars, plot_learning_curve, quiet_torchrl, show_progress
-from .settings import RunConfig, resolve_env, resolve_run, split_overrides
+from .reporting import close_logger, log_scalars, plot_learning_curve, quiet_torchrl, show_progress
+from .resolve import replay_settings, resolve_env, resolve_run
+from .runfolder import CONFIG_FILE, RESULT_FILE, write_json, write_run_config
+from .settings import RunConfig, split_overrides
 from .state import RunState
 from .updates import (
     check_sequences,
@@ -84,6 +90,9 @@ class TrainResult:
             env has an oracle, the ``random``/``oracle`` returns on the same episodes.
         preset: the name of the preset the run used, else ``None``.
         selected_frames: with ``keep_best``, the frames at the evaluation whose policy ``policy`` is, else ``None``.
+        env_signature: the training env's layout (``marl_trl.checkpoint.env_signature``), which a policy file keeps.
+        env_name: the registered env's name, else ``None``.
+        env_kwargs: the registered env's arguments.
     """
 
     policy: TensorDictModuleBase
@@ -99,11 +108,23 @@ class TrainResult:
     heldout: dict = dataclasses.field(default_factory=dict)
     preset: str | None = None
     selected_frames: int | None = None
+    env_signature: dict = dataclasses.field(default_factory=dict)
+    env_name: str | None = None
+    env_kwargs: dict = dataclasses.field(default_factory=dict)
+
+    def save_policy(self, path: str | os.PathLike) -> Path:
+        """Write the greedy policy alone to ``path``: its weights, the algorithm, its config and the env's layout
+        (no replay buffer, optimiser, critic or target network: it can be played, not resumed); returns the path.
+        ``marl_trl.load_policy(path, env)`` rebuilds it for an env of the same layout
+        (:mod:`marl_trl.algorithms.export`)."""
+        return save_policy(path, self.parts.name, self.config, self.policy, self.env_signature, self.env_name,
+                           self.env_kwargs)
 
 
 # ------------------------------------------------------------------------------------------------------ training
-def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callable[[], EnvBase] | None = None,
-          config: Any | None = None, run: RunConfig | None = None, **overrides) -> TrainResult:
+def train(algorithm: str | Mapping[str, PlanEntry] | None = None,
+          env: str | EnvBase | Callable[[], EnvBase] | None = None, config: Any | None = None,
+          run: RunConfig | None = None, **overrides) -> TrainResult:
     """Train ``algorithm`` on ``env`` and return the greedy policy, its evaluation and the run's history.
 
     Args:
@@ -114,7 +135,9 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
         env: a registered env name (default ``"navigation"``, or the checkpoint's env when resuming), a TorchRL
             ``EnvBase`` with group keys (e.g. ``marl_trl.wrap_pettingzoo(...)``) or a zero-argument factory of one.
         config: the algorithm's config (``marl_trl.default_config(algorithm, ...)``), trained as it is: no preset
-            applies to it. ``None``: the preset of (algorithm, env, env_kwargs) where one exists, else the defaults.
+            applies to it; or the path of a run's ``config.json`` (or its folder): that run again, same algorithm,
+            env, config and settings (``algorithm``, ``env``, ``run`` and keywords may change them). ``None``: the
+            preset of (algorithm, env, env_kwargs) where one exists, else the defaults.
         run: the run settings (:class:`~marl_trl.trainer.settings.RunConfig`: budget, seed, envs, evaluation,
             checkpoints, logging, collection, device, ...).
         **overrides: a :class:`~marl_trl.trainer.settings.RunConfig` field (``total_frames=``, ``seed=``,
@@ -129,6 +152,10 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
             algorithms whose config has it).
     """
     # ---- resolve: run settings, algorithm, preset, config, env, budget, what a resumed run keeps
+    if isinstance(config, (str, os.PathLike)):  # a run's config.json: the same run again
+        algorithm, env, config, run = replay_settings(config, algorithm, env, run)
+    if algorithm is None:
+        raise TypeError("train() needs an algorithm (marl_trl.list_algorithms()) or config='<run>/config.json'.")
     run, overrides = split_overrides(algorithm, run, overrides)
     r = resolve_run(algorithm, env, run, overrides, config)
     name, cfg, s = r.name, r.config, r.settings
@@ -150,11 +177,13 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
     buffer = make_replay_buffer(parts, learner_device)
     state = RunState(name, cfg, parts, make_optimizer(parts, cfg), train_env, env_name, s.env_kwargs, s.seed,
                      s.num_envs, buffer=buffer, max_episode_steps=s.max_episode_steps,
-                     best=BestPolicy() if s.keep_best else None)
-    if r.checkpoint is not None:
-        state.restore(r.checkpoint, s.resume)
+                     best=BestPolicy() if s.keep_best else None, save_replay=s.save_replay)
+    notes = state.restore(r.checkpoint, s.resume) if r.checkpoint is not None else []
     loop = make_loop(state, s, learner_device, preset=r.preset)
-    for message in r.messages():
+    if loop.log_path is not None:  # before training: a killed run's folder says what it was
+        write_run_config(loop.log_path / CONFIG_FILE, algorithm=name, config=cfg, settings=s, env_name=env_name,
+                         env=train_env, preset=r.preset, overrides=overrides)
+    for message in [*r.messages(), *notes]:
         loop.say(message)
 
     # ---- loop
@@ -178,7 +207,7 @@ def train(algorithm: str | Mapping[str, PlanEntry], env: str | EnvBase | Callabl
                     _checkpoint(loop, frames_before=state.frames - batch.numel())
                     _notify(loop, record)
                     t_iter = time.perf_counter()
-        finally:  # the env stays open: the final evaluation runs on it, and a given env is the caller's
+        finally:  # the envs are closed after the final evaluation (_finish), which may run on the training env
             collection.shutdown()
             if loop.bar is not None:
                 loop.bar.close()
@@ -249,6 +278,18 @@ def _checkpoint(loop: Loop, frames_before: int) -> None:
     run.save(loop.checkpoint_path)
 
 
+def _close_envs(*envs: EnvBase | None) -> None:
+    """The rule: ``train`` closes the envs it stepped, a given ``env`` and ``eval_env`` included, when it ends —
+    TorchRL's collector closes the env it collects from once its frames are in, and ``train`` does the same for the
+    others, so a script whose envs run in worker processes (``ParallelEnv``) exits when it is done. Make new envs
+    to go on with (``env.close(raise_if_closed=False)`` is safe on either)."""
+    threads = torch.get_num_threads()  # closing a SerialEnv/ParallelEnv resets torch's thread count: keep the caller's
+    for env in envs:
+        if env is not None and not env.is_closed:
+            env.close()
+    torch.set_num_threads(threads)
+
+
 def _finish(loop: Loop, train_env: EnvBase) -> TrainResult:
     """The final, held-out evaluation, the learning curve and the result."""
     run, s = loop.run, loop.settings
@@ -259,17 +300,27 @@ def _finish(loop: Loop, train_env: EnvBase) -> TrainResult:
     else:  # a given env: its own batch, on the held-out seed
         res = evaluate_policy(run.parts.policy, loop.eval_env if loop.eval_env is not None else train_env,
                               s.eval_episodes, s.heldout_seed, exploration=s.eval_exploration)
-        res["seed"], res["normalized_score"], res["exploration"] = s.heldout_seed, None, s.eval_exploration
+        res["seed"], res["normalized_score"] = s.heldout_seed, None  # and evaluate_policy's "exploration"
     score = res["normalized_score"]
+    if loop.log_path is not None:
+        write_json(loop.log_path / RESULT_FILE, {
+            "algorithm": run.algorithm, "env": run.env_name or type(train_env).__name__, "env_kwargs": run.env_kwargs,
+            "seed": run.seed, "frames": run.frames, "wall_time": run.history[-1]["wall_time"] if run.history else 0.0,
+            "eval_return": res["mean"], "eval_std": res["std"], "normalized_score": score,
+            "heldout": {k: v for k, v in res.items() if "/" not in k}, "selected_frames": selected,
+            "preset": loop.preset.name if loop.preset is not None else None})
     if loop.log_path is not None:
         title = f"{run.algorithm} on {run.env_name or type(train_env).__name__}" + "".join(
             f", {k}={v}" for k, v in run.env_kwargs.items())
         plot_learning_curve(run.history, loop.log_path / "learning_curve.png", title, loop.baseline)
         log_scalars(loop.logger, {"final/eval_return": res["mean"],
                                   **({"final/normalized_score": score} if score is not None else {})}, run.frames)
+    close_logger(loop.logger, given=s.logger)  # a W&B run ends here; a Logger the caller gave stays open
+    _close_envs(train_env, loop.eval_env)
     return TrainResult(policy=run.parts.policy, eval_return=res["mean"], eval_std=res["std"], normalized_score=score,
                        history=run.history, checkpoint=loop.checkpoint_path,
                        log_dir=str(loop.log_path) if loop.log_path else None, config=run.config, parts=run.parts,
                        eval_returns_by_group=group_means(res),
                        heldout={k: v for k, v in res.items() if "/" not in k},
-                       preset=loop.preset.name if loop.preset is not None else None, selected_frames=selected)
+                       preset=loop.preset.name if loop.preset is not None else None, selected_frames=selected,
+                       env_signature=env_signature(train_env), env_name=run.env_name, env_kwargs=dict(run.env_kwargs))
