@@ -149,11 +149,11 @@ def collection_table(num_envs: list[int], repeats: int, frames: int) -> list[dic
 # ----------------------------------------------------------------------------------- part 2: one training iteration
 def profile_iteration(iterations: int, seed: int = 0) -> dict:
     """Where a MAPPO iteration on navigation (PPO_FAST) spends its time, summed over iterations 2..N-1."""
+    from marl_trl.envs.core.base import BatchedCore
+    from marl_trl.envs.torchrl_env import MultiAgentCoreEnv
     from torchrl.modules import ProbabilisticActor
 
     import marl_trl.trainer.training as training
-    from envs.core.base import BatchedCore
-    from envs.torchrl_env import MultiAgentCoreEnv
     from marl_trl.algorithms.mappo import ComputeAdvantages
 
     timers = Timers()

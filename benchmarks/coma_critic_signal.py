@@ -22,8 +22,8 @@ import torch
 from coma_navigation import BASE
 from results_io import append_line
 
-import envs
 import marl_trl
+from marl_trl import envs
 
 OUT = Path(__file__).resolve().parent / "results" / "coma_critic_signal.jsonl"
 

@@ -20,9 +20,9 @@ Results go to ``benchmarks/results/decentralised_rules.json`` / ``.md``.
 from __future__ import annotations
 
 import numpy as np
+from marl_trl.envs.core.navigation import MOVES, Navigation
 from results_io import machine, save  # benchmarks/ is on sys.path
 
-from envs.core.navigation import MOVES, Navigation
 from marl_trl.evaluation.baselines import baseline_returns, normalized_score
 
 BIASES = (0.5, 1.0, 1.5, 2.0, 3.0)

@@ -22,8 +22,7 @@ import numpy as np
 import torch
 from results_io import RESULTS, machine, save  # benchmarks/ is on sys.path
 
-import envs
-from marl_trl import mpe2_module
+from marl_trl import envs, mpe2_module
 
 #: benchmarked variants: label -> (registered env, kwargs). ``*_po`` rows are mpe2 1.2's partial observability, timed
 #: beside the full-observation env they derive from (``FULL_OF``), whose throughput they are divided by.

@@ -24,8 +24,8 @@ import time
 import torch
 from results_io import machine, save
 
-import envs
 import marl_trl
+from marl_trl import envs
 from marl_trl.algorithms import build, default_config
 from marl_trl.algorithms.base import sum_losses
 

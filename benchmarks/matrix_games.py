@@ -42,11 +42,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from marl_trl.envs.core.matrix import TwoStepGame, resolve_payoff
 from results_io import machine  # benchmarks/ is on sys.path
 from tensordict import TensorDict
 
-import envs
-from envs.core.matrix import TwoStepGame, resolve_payoff
+from marl_trl import envs
 from marl_trl.algorithms import build, config_fields
 from marl_trl.trainer.offline import fit_offline, uniform_data
 

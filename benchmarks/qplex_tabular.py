@@ -19,9 +19,9 @@ import itertools
 import time
 
 import torch
+from marl_trl.envs.core.matrix import resolve_payoff
 from results_io import RESULTS, append_line, machine  # benchmarks/ is on sys.path
 
-from envs.core.matrix import resolve_payoff
 from marl_trl.nn.mixers import QPLEXMixer
 
 

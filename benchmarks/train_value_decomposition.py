@@ -70,7 +70,7 @@ def run_one(key: str, seed: int, quick: bool) -> dict:
 
 def profile_share(key: str, frames: int = 50_000) -> dict:
     """Share of a training run's wall time spent inside the numpy env (every core's ``step`` and ``reset``)."""
-    from envs.core.base import BatchedCore
+    from marl_trl.envs.core.base import BatchedCore
 
     spent = {"env": 0.0}
     originals = {name: getattr(BatchedCore, name) for name in ("step", "reset")}

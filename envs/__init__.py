@@ -3,7 +3,7 @@
 The numpy cores (:mod:`envs.core`) import neither torch nor marl_trl. :func:`make_env` builds the TorchRL
 ``EnvBase`` face (torch is imported only then); :func:`parallel_env` builds the PettingZoo ``ParallelEnv`` face.
 
->>> import envs
+>>> from marl_trl import envs
 >>> envs.list_envs()
 ['matrix', 'memory', 'navigation', 'simple_spread', 'simple_tag', 'two_step']
 >>> core = envs.make_core("navigation", num_envs=8, seed=0)
@@ -24,13 +24,14 @@ if TYPE_CHECKING:  # pragma: no cover
     from .torchrl_env import MultiAgentCoreEnv
 
 #: The registry: env name -> ``"module:Class"`` of its numpy core (imported on first use).
+#: A module starting with "." is this package's (``marl_trl.envs``).
 REGISTRY: dict[str, str] = {
-    "matrix": "envs.core.matrix:MatrixGame",
-    "memory": "envs.core.memory:Memory",
-    "navigation": "envs.core.navigation:Navigation",
-    "simple_spread": "envs.core.simple_spread:SimpleSpread",
-    "simple_tag": "envs.core.simple_tag:SimpleTag",
-    "two_step": "envs.core.matrix:TwoStepGame",
+    "matrix": ".core.matrix:MatrixGame",
+    "memory": ".core.memory:Memory",
+    "navigation": ".core.navigation:Navigation",
+    "simple_spread": ".core.simple_spread:SimpleSpread",
+    "simple_tag": ".core.simple_tag:SimpleTag",
+    "two_step": ".core.matrix:TwoStepGame",
 }
 
 __all__ = ["REGISTRY", "BatchedCore", "GroupInfo", "StepResult", "core_class", "list_envs", "make_core",
@@ -47,7 +48,7 @@ def core_class(name: str) -> type[BatchedCore]:
     if not isinstance(name, str) or name not in REGISTRY:
         raise ValueError(f"unknown env {name!r}; registered envs are {list_envs()}.")
     module, cls = REGISTRY[name].split(":")
-    return getattr(importlib.import_module(module), cls)
+    return getattr(importlib.import_module(module, __name__), cls)
 
 
 def make_core(name: str, num_envs: int = 1, seed: int | None = None, **env_kwargs) -> BatchedCore:

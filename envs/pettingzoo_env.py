@@ -4,7 +4,7 @@ Agents are named as the core names them (``agent_0``, ``adversary_0``, ...). Obs
 actions are ints (``Discrete``) or float32 vectors (``Box``, clipped to the bounds), every agent lives until the
 episode ends (``agents`` becomes empty then), and :meth:`state` returns the core's global state.
 
->>> import envs
+>>> from marl_trl import envs
 >>> env = envs.parallel_env("navigation")
 >>> obs, infos = env.reset(seed=0)
 >>> sorted(obs), obs["agent_0"].shape

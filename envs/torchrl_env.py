@@ -10,7 +10,7 @@ Keys (``B = num_envs``, ``n`` = agents in group ``g``), the layout TorchRL's ``P
 Partial resets read ``"_reset"`` at the root (``[B, 1]``) and/or per group (``(g, "_reset")`` ``[B, n, 1]``); a row is
 reset when any of them is set for it, and all other rows stay bit-identical.
 
->>> import envs
+>>> from marl_trl import envs
 >>> env = envs.make_env("navigation", num_envs=4, seed=0)
 >>> td = env.rollout(30, break_when_any_done=False)
 >>> td["agents", "observation"].shape, td["next", "agents", "reward"].shape, td["state"].shape
@@ -98,7 +98,7 @@ class MultiAgentCoreEnv(EnvBase):
 
         ``SerialEnv``/``ParallelEnv`` forward the call to every worker, ``TransformedEnv`` to its base env.
 
-        >>> import envs
+        >>> from marl_trl import envs
         >>> env = envs.make_env("simple_spread", num_envs=2, curriculum=True)
         >>> env.set_curriculum_stage(1); env.curriculum_stage
         1

@@ -20,8 +20,7 @@ from torchrl.modules import MultiAgentMLP
 from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import MAPPOLoss
 
-import envs
-from marl_trl import default_config
+from marl_trl import default_config, envs
 from marl_trl.nn import make_ppo_actor
 
 

@@ -19,8 +19,8 @@ from torchrl.data import Binary, Bounded, Categorical, MultiCategorical, MultiOn
 from torchrl.envs import Compose, EnvBase, PettingZooWrapper, StepCounter, TransformedEnv
 from torchrl.envs.batched_envs import BatchedEnvBase
 
-import envs as _envs
-from envs.torchrl_env import MultiAgentCoreEnv
+from . import envs as _envs
+from .envs.torchrl_env import MultiAgentCoreEnv
 
 __all__ = ["DEFAULT_MAX_EPISODE_STEPS", "MultiAgentCoreEnv", "action_space_of", "cap_episodes", "default_group_map",
            "episode_limit", "group_map", "innermost", "list_envs", "make_env", "mpe2_module", "wrap_pettingzoo"]

@@ -27,7 +27,7 @@ import tomllib
 from importlib import resources
 from typing import Any
 
-import envs
+from . import envs
 
 __all__ = ["PRESETS", "RECIPES", "RUN_SETTINGS", "Preset", "find_preset", "get_preset", "list_presets"]
 

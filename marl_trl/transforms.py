@@ -7,7 +7,7 @@ per-agent values into one team value, so its TD target needs one team reward). I
 spec) and offline on collected data (``TeamReward("agents")(batch)``), which is how the value-decomposition
 builders in :mod:`marl_trl.algorithms.qlearning` use it.
 
->>> import envs
+>>> from marl_trl import envs
 >>> from torchrl.envs import TransformedEnv
 >>> env = TransformedEnv(envs.make_env("navigation", num_envs=2, seed=0), TeamReward("agents"))
 >>> td = env.rollout(3)

@@ -14,7 +14,7 @@ import torch  # noqa: E402
 
 torch.set_num_threads(1)
 
-import envs  # noqa: E402
+from marl_trl import envs  # noqa: E402
 
 #: the test extra of pyproject.toml: the suite needs all of it, so a missing package fails the run (never a skip).
 TEST_EXTRA = ("hypothesis", "importlinter", "lbforaging", "mpe2", "pytest_timeout", "ray", "tensorboard", "vmas",
@@ -72,7 +72,7 @@ def pytest_sessionstart(session):
 
     method = os.environ.get("MARL_TRL_TEST_START_METHOD", "forkserver")
     if method != "default":
-        mp.set_forkserver_preload(["torch", "torchrl", "tensordict", "envs", "marl_trl", "lbforaging"])
+        mp.set_forkserver_preload(["torch", "torchrl", "tensordict", "marl_trl.envs", "marl_trl", "lbforaging"])
         mp.set_start_method(method, force=True)
 
 

@@ -8,8 +8,8 @@ import pytest
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-import envs
 import marl_trl
+from marl_trl import envs
 from marl_trl.algorithms import (
     ALGORITHMS,
     DDPGConfig,

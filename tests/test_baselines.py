@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from marl_trl.envs.core import navigation, simple_spread
+from marl_trl.envs.core.navigation import assign_landmarks
 from scipy.optimize import linear_sum_assignment
 
 import marl_trl
-from envs.core import navigation, simple_spread
-from envs.core.navigation import assign_landmarks
 from marl_trl.evaluation.baselines import baseline_returns, make_policy, normalized_score
 from marl_trl.evaluation.protocol import episode_returns
 

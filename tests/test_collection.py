@@ -13,8 +13,8 @@ from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 from torchrl.envs.transforms import Transform
 
-import envs
 import marl_trl
+from marl_trl import envs
 from marl_trl.algorithms import build, default_config
 from marl_trl.checkpoint import load_checkpoint
 from marl_trl.compat import torchrl_version

@@ -7,8 +7,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-import envs
 import marl_trl
+from marl_trl import envs
 from marl_trl.algorithms import build
 
 

@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-import envs
 import marl_trl
+from marl_trl import envs
 from marl_trl.algorithms import build
 from marl_trl.checkpoint import load_checkpoint
 from marl_trl.nn import AgentNet

@@ -8,7 +8,7 @@ from conftest import ENV_CONFIGS, config_id
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import envs
+from marl_trl import envs
 
 
 def row(actions, i):

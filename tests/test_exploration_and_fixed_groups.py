@@ -10,8 +10,8 @@ from tensordict.nn import TensorDictModule
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-import envs
 import marl_trl
+from marl_trl import envs
 from marl_trl.algorithms import build
 from marl_trl.algorithms.groups import is_fixed
 from marl_trl.algorithms.registry import group_policy_from_checkpoint

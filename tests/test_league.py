@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from tensordict.nn import TensorDictModule
 
-import envs
 import marl_trl
+from marl_trl import envs
 from marl_trl.algorithms.groups import OpponentPool, make_fixed_policy
 from marl_trl.algorithms.registry import group_policy_from_checkpoint
 from marl_trl.selfplay.league_play import tag_outcome

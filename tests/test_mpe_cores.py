@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from envs.core.mpe import DISCRETE_MOVES, DT
-from envs.core.simple_spread import SimpleSpread
-from envs.core.simple_tag import SimpleTag, boundary_penalty
+from marl_trl.envs.core.mpe import DISCRETE_MOVES, DT
+from marl_trl.envs.core.simple_spread import SimpleSpread
+from marl_trl.envs.core.simple_tag import SimpleTag, boundary_penalty
 
 
 def mpe2_bound(x: float) -> float:
@@ -293,7 +292,7 @@ def test_curriculum_stage_errors():
         with pytest.raises(ValueError, match=r"stage must be an int in \[0, 2\]"):
             staged.set_curriculum_stage(bad)
     assert staged.curriculum_stage == 0
-    from envs.core.navigation import Navigation
+    from marl_trl.envs.core.navigation import Navigation
     with pytest.raises(ValueError, match="has no curriculum"):
         Navigation(num_envs=1).set_curriculum_stage(0)
 

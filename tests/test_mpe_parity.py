@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from marl_trl.envs.core.simple_spread import SimpleSpread
+from marl_trl.envs.core.simple_tag import SimpleTag
 
-from envs.core.simple_spread import SimpleSpread
-from envs.core.simple_tag import SimpleTag
 from marl_trl import mpe2_module
 
 K = 24  #: episodes per configuration (rows of the batched core)

@@ -11,8 +11,8 @@ from conftest import ENV_CONFIGS, PARTICLE_ENVS, config_id
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 from torchrl.envs.utils import check_env_specs
 
-import envs
 import marl_trl
+from marl_trl import envs
 
 
 @pytest.mark.parametrize("cfg", ENV_CONFIGS, ids=[config_id(c) for c in ENV_CONFIGS])

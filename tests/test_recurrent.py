@@ -12,8 +12,8 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import SerialEnv
 from torchrl.envs.utils import step_mdp
 
-import envs
 import marl_trl
+from marl_trl import envs
 from marl_trl.algorithms import build
 from marl_trl.checkpoint import load_checkpoint
 from marl_trl.nn import MultiAgentGRU

@@ -9,8 +9,8 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 
-import envs
 import marl_trl
+from marl_trl import envs
 from marl_trl.algorithms import build
 from marl_trl.objectives import JointDiscreteSACLoss, JointSACLoss
 from marl_trl.trainer.training import TIMING_KEYS

@@ -12,8 +12,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import envs
 import marl_trl
+from marl_trl import envs
 from marl_trl.algorithms import build
 from marl_trl.checkpoint import load_checkpoint
 from marl_trl.nn.mixers import QPLEXMixer

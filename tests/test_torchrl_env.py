@@ -13,8 +13,8 @@ from torchrl.collectors import Collector
 from torchrl.envs import ParallelEnv, RewardSum, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
-import envs
 import marl_trl
+from marl_trl import envs
 
 
 def test_check_env_specs_and_layout(env_config):
@@ -190,7 +190,32 @@ def test_envs_package_imports_without_torch():
     import subprocess
     import sys
 
-    code = ("import sys; sys.modules['torch'] = None; import envs; c = envs.make_core('simple_spread', 4); "
-            "c.step({'agents': c.rng.integers(0, 5, (4, 3))}); print('ok')")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=envs.__path__[0] + "/..")
-    assert out.stdout.strip() == "ok", out.stderr
+    code = ("import sys; sys.modules['torch'] = None; from marl_trl import envs; c = envs.make_core('simple_spread', 4);"
+            " c.step({'agents': c.rng.integers(0, 5, (4, 3))}); print('ok', sorted(m for m in sys.modules if m.startswith"
+            "('marl_trl')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
+    assert out.stdout.startswith("ok"), out.stderr  # numpy only: neither torch nor the rest of marl_trl
+    assert all(m == "marl_trl" or m.startswith("marl_trl.envs") for m in eval(out.stdout[3:])), out.stdout
+
+
+def test_the_distribution_claims_no_top_level_envs(tmp_path):
+    """The wheel ships the repository's envs/ as marl_trl.envs only, so a user's own envs/ folder and ours never
+    shadow each other; in this venv (an editable install) the top-level name is free too."""
+    import subprocess
+    import sys
+    import zipfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
+                          str(tmp_path), str(root)], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    names = zipfile.ZipFile(next(tmp_path.glob("marl_trl-*.whl"))).namelist()
+    assert "marl_trl/envs/__init__.py" in names and "marl_trl/envs/core/navigation.py" in names
+    assert not any(n.startswith("envs/") for n in names), [n for n in names if n.startswith("envs/")][:5]
+    user = tmp_path / "project"
+    (user / "envs").mkdir(parents=True)
+    (user / "envs" / "__init__.py").write_text("MINE = True\n")
+    code = "import envs, marl_trl; from marl_trl import envs as ours; print(envs.MINE, ours.list_envs()[0])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=user, timeout=120)
+    assert out.stdout.split() == ["True", "matrix"], out.stderr[-2000:]

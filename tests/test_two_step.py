@@ -17,7 +17,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-import envs
+from marl_trl import envs
 from marl_trl.algorithms import build, config_fields
 from marl_trl.trainer.offline import fit_offline, uniform_data
 

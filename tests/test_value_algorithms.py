@@ -9,15 +9,15 @@ import re
 import numpy as np
 import pytest
 import torch
+from marl_trl.envs.core.base import BatchedCore, GroupInfo
+from marl_trl.envs.torchrl_env import MultiAgentCoreEnv
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import ExcludeTransform, TransformedEnv
 from torchrl.objectives import HardUpdate, SoftUpdate
 
-import envs
 import marl_trl
-from envs.core.base import BatchedCore, GroupInfo
-from envs.torchrl_env import MultiAgentCoreEnv
+from marl_trl import envs
 from marl_trl.algorithms import (
     ALGORITHMS,
     AlgorithmSpec,

@@ -6,8 +6,8 @@ import pytest
 import torch
 from torchrl.envs.utils import step_mdp
 
-import envs
 import marl_trl
+from marl_trl import envs
 from marl_trl.algorithms import build
 from marl_trl.checkpoint import load_checkpoint
 from marl_trl.nn.recurrent import recurrent_env

@@ -22,7 +22,9 @@ observations when the env has no state) and the team ``("next", "reward" | "done
 agent-wise tensors are ``[*B, T, n, ·]`` and TD(λ) runs along ``T``. Discrete actions; MLP or GRU actors (a GRU
 unrolls along ``T`` from the stored hidden state).
 
->>> import envs, torch
+>>> import torch
+
+>>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> env = envs.make_env("navigation", num_envs=4, seed=0)
 >>> parts = build("coma", env, hidden_sizes=(16,), frames_per_batch=100)
@@ -122,7 +124,7 @@ def build_coma(env: EnvBase, cfg: COMAConfig) -> AlgorithmParts:
     """COMA: decentralised actors (MLP or GRU), one counterfactual critic on the state (or, without one, the joint
     observations), TD(λ) targets of the agent-mean team reward along each env row's collected steps.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> parts = build_coma(envs.make_env("navigation", num_envs=40, seed=0), COMAConfig(hidden_sizes=(8,)))
     >>> parts.loss.critic_network.in_keys, parts.seq_len  # 2,000 frames per batch from 40 envs: 50 steps each
     (['state', ('agents', 'action')], 50)

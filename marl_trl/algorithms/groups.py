@@ -88,7 +88,7 @@ def make_fixed_policy(env: EnvBase, group: str, kind: Any = "random") -> TensorD
     checkpoint path is resolved into the group's greedy module by :func:`marl_trl.algorithms.build` first). A
     stochastic module (e.g. a MAPPO actor) samples during collection and acts greedily in evaluation.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> env = envs.make_env("simple_tag", num_envs=2, seed=0)
     >>> make_fixed_policy(env, "agents")(env.reset())["agents", "action"].shape
     torch.Size([2, 1])
@@ -116,7 +116,7 @@ class OpponentPool(TensorDictModuleBase):
     Every policy reads the rows it plays and writes ``(group, "action")``; only that key is written back. The
     policies must be feed-forward (a recurrent one would need its hidden state carried per row).
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> env = envs.make_env("simple_tag", num_envs=4, seed=0)
     >>> pool = OpponentPool([make_fixed_policy(env, "agents")] * 2, "agents", weights=[0.5, 0.5], rows=4)
     >>> pool(env.reset())["agents", "action"].shape, pool.assignment.shape

@@ -4,7 +4,7 @@
 Every agent has its own TD target from its own reward ``("next", g, "reward") [*B, n_agents, 1]`` and the per-agent
 done flags; the Q-network is :func:`marl_trl.nn.make_q_policy`'s (shared or per-agent, MLP, GRU or communicating).
 
->>> import envs
+>>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> parts = build("iql", envs.make_env("navigation", num_envs=2, seed=0), hidden_sizes=(8,))
 >>> sorted(parts.loss.tensor_keys.reward), parts.loss.action_space
@@ -44,7 +44,7 @@ def build_iql(env: EnvBase, cfg: IQLConfig) -> AlgorithmParts:
 
     ``process_batch`` only drops the policy's intermediate keys.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> parts = build_iql(envs.make_env("navigation", num_envs=2, seed=0), IQLConfig(hidden_sizes=(8,)))
     >>> sorted(parts.loss.tensor_keys.reward), parts.loss.action_space
     (['agents', 'reward'], 'categorical')

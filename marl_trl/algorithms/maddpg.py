@@ -34,7 +34,9 @@ Defaults follow the MADDPG paper (Lowe et al. 2017, appendix): gamma 0.95, tau 0
 layers, one update per 100 collected frames, and gradient clip 0.5 as in the authors' code; the learning rate is 1e-3
 rather than the paper's 0.01 and the buffer holds 1e5 transitions rather than 1e6 (see the fields).
 
->>> import envs, torch
+>>> import torch
+
+>>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> env = envs.make_env("navigation", num_envs=4, seed=0)
 >>> parts = build("maddpg", env, hidden_sizes=(16,))
@@ -142,7 +144,7 @@ class DDPGConfig(ConfigBase):
 def make_ddpg_actor(env: EnvBase, group: str, cfg: DDPGConfig) -> TensorDictSequential:
     """Deterministic decentralised actor of ``group`` (``TanhModule`` or :class:`GumbelSoftmaxAction` head).
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> env = envs.make_env("navigation", num_envs=4, seed=0, continuous_actions=True)
     >>> td = make_ddpg_actor(env, "agents", DDPGConfig(hidden_sizes=(8,)))(env.reset())
     >>> td["agents", "action"].shape, bool(td["agents", "action"].abs().max() <= 0.1)
@@ -207,7 +209,7 @@ def _make_noise(env: EnvBase, group: str, cfg: DDPGConfig) -> AdditiveGaussianMo
     ``"ou"``: ``x_{t+1} = (1 − θ) x_t + s·N(0, 1)`` with ``s = half_range·sqrt(2θ − θ²)`` (stationary std one
     half-range), added times the annealed ``eps = sigma``; it restarts at 0 where the root ``"is_init"`` flag is set.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> env = envs.make_env("navigation", num_envs=2, seed=0, continuous_actions=True)
     >>> _make_noise(env, "agents", DDPGConfig(noise="ou")).out_keys
     [('agents', 'action'), '_ou_prev_noise_agents', '_ou_steps_agents']
@@ -278,7 +280,7 @@ def _build_ddpg(env: EnvBase, cfg: DDPGConfig, default: str) -> AlgorithmParts:
 def build_maddpg(env: EnvBase, cfg: DDPGConfig) -> AlgorithmParts:
     """MADDPG: per group, deterministic decentralised actors and a centralised critic ``Q_i(x, a_1..a_n)``.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> parts = build_maddpg(envs.make_env("navigation", num_envs=2, seed=0), DDPGConfig(hidden_sizes=(8,)))
     >>> parts.loss["agents"].value_network.in_keys
     ['state', ('agents', 'action_onehot')]
@@ -289,7 +291,7 @@ def build_maddpg(env: EnvBase, cfg: DDPGConfig) -> AlgorithmParts:
 def build_iddpg(env: EnvBase, cfg: DDPGConfig) -> AlgorithmParts:
     """IDDPG: per group, deterministic decentralised actors and per-agent critics ``Q_i(o_i, a_i)``.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> env = envs.make_env("navigation", num_envs=2, seed=0, continuous_actions=True)
     >>> build_iddpg(env, DDPGConfig(hidden_sizes=(8,))).loss["agents"].value_network.in_keys
     [('agents', 'observation'), ('agents', 'action')]

@@ -35,7 +35,9 @@ with a Huber loss, value normalisation, gradient-norm clip 10, 64-unit tanh MLPs
 no minibatch splitting). These learn slowly on a 2-core CPU budget; ``benchmarks/train_actor_critic.py`` lists the
 overrides it uses on navigation (shorter horizon, smaller batches, several minibatches) and what each bought.
 
->>> import envs, torch
+>>> import torch
+
+>>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> env = envs.make_env("simple_tag", num_envs=4, seed=0)
 >>> parts = build({"adversaries": "mappo", "agents": "random"}, env, hidden_sizes=(16,))
@@ -218,7 +220,7 @@ def build_mappo(env: EnvBase, cfg: PPOConfig) -> AlgorithmParts:
     """MAPPO: per group, a decentralised actor and a centralised critic on the global ``"state"`` (by default with
     each agent's own observation: the agent-specific global state).
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> parts = build_mappo(envs.make_env("navigation", num_envs=2, seed=0), PPOConfig(hidden_sizes=(8,)))
     >>> type(parts.loss["agents"]).__name__, parts.loss["agents"].critic_network.in_keys
     ('MAPPOLoss', [('agents', 'observation'), 'state'])
@@ -229,7 +231,7 @@ def build_mappo(env: EnvBase, cfg: PPOConfig) -> AlgorithmParts:
 def build_ippo(env: EnvBase, cfg: PPOConfig) -> AlgorithmParts:
     """IPPO: per group, a decentralised actor and a per-agent critic on the agent's own observation.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> parts = build_ippo(envs.make_env("navigation", num_envs=2, seed=0), PPOConfig(hidden_sizes=(8,)))
     >>> type(parts.loss["agents"]).__name__, parts.loss["agents"].critic_network.in_keys
     ('IPPOLoss', [('agents', 'observation')])

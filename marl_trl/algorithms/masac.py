@@ -24,7 +24,9 @@ writes ``(g, "action")`` (``[*B, n, A]`` float in the ``Bounded`` box, or ``[*B,
 ``"state"`` (MASAC), ``("next", g, "observation")`` and ``("next", g, "reward" | "done" | "terminated")
 [*B, n, 1]``, and returns ``loss_actor``, ``loss_qvalue``, ``loss_alpha`` (and ``alpha``, ``entropy``).
 
->>> import envs, torch
+>>> import torch
+
+>>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> env = envs.make_env("navigation", num_envs=4, seed=0, continuous_actions=True)
 >>> parts = build("masac", env, hidden_sizes=(16,))
@@ -117,7 +119,7 @@ def make_sac_actor(env: EnvBase, group: str, cfg: SACConfig) -> ProbabilisticAct
     """Stochastic decentralised actor of ``group``: ``TanhNormal`` onto the ``Bounded`` box (continuous) or
     ``Categorical`` over logits (discrete); samples under ``RANDOM``, the mode under ``DETERMINISTIC``.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> env = envs.make_env("navigation", num_envs=4, seed=0, continuous_actions=True)
     >>> td = make_sac_actor(env, "agents", SACConfig(hidden_sizes=(8,)))(env.reset())
     >>> td["agents", "action"].shape, bool(td["agents", "action"].abs().max() <= 1.0)
@@ -188,7 +190,7 @@ def _build_sac(env: EnvBase, cfg: SACConfig, default: str) -> AlgorithmParts:
 def build_masac(env: EnvBase, cfg: SACConfig) -> AlgorithmParts:
     """MASAC: per group, stochastic decentralised actors and centralised twin critics.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> parts = build_masac(envs.make_env("navigation", num_envs=2, seed=0), SACConfig(hidden_sizes=(8,)))
     >>> parts.loss["agents"].qvalue_network.in_keys, parts.loss["agents"].qvalue_network.out_keys
     (['state'], [('agents', 'action_value')])
@@ -199,7 +201,7 @@ def build_masac(env: EnvBase, cfg: SACConfig) -> AlgorithmParts:
 def build_isac(env: EnvBase, cfg: SACConfig) -> AlgorithmParts:
     """ISAC: per group, stochastic decentralised actors and per-agent twin critics.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> env = envs.make_env("navigation", num_envs=2, seed=0, continuous_actions=True)
     >>> build_isac(env, SACConfig(hidden_sizes=(8,))).loss["agents"].qvalue_network.in_keys
     [('agents', 'observation'), ('agents', 'action')]

@@ -2,7 +2,9 @@
 from the root ``"state"`` (or, without one, the agents' joint observations), TorchRL's ``QMixerLoss`` with its
 ``QMixer`` (or :class:`~marl_trl.nn.DeepHyperQMixer`, two-layer hypernetworks) on the agent-mean team reward.
 
->>> import envs, torch
+>>> import torch
+
+>>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> env = envs.make_env("two_step", num_envs=8, seed=0)
 >>> parts = build("qmix", env, hidden_sizes=(16,), eps_init=1.0, eps_end=1.0)
@@ -60,7 +62,7 @@ def build_qmix(env: EnvBase, cfg: QMIXConfig) -> AlgorithmParts:
     """QMIX: ``QMixerLoss`` with a ``QMixer`` conditioned on the root ``"state"`` (or, without one, the agents' joint
     observations: ``mixer_input``), on the agent-mean team reward.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> parts = build_qmix(envs.make_env("navigation", num_envs=2, seed=0), QMIXConfig(mixing_embed_dim=8))
     >>> parts.loss.mixer_network.module.embed_dim, parts.loss.mixer_network.in_keys
     (8, [('agents', 'chosen_action_value'), 'state'])

@@ -6,7 +6,7 @@ Trained on ``(Q_tot(s, u) − y)²`` with a double-Q target (the online agents' 
 networks), as QPLEX's code does; by default (``qplex_stop_gradient``) the advantages under ``λ`` are detached, as
 there too. The loss is :class:`marl_trl.objectives.QPLEXLoss`, the mixer :class:`marl_trl.nn.QPLEXMixer`.
 
->>> import envs
+>>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> env = envs.make_env("matrix", preset="qtran", num_envs=16, seed=0)
 >>> parts = build("qplex", env, hidden_sizes=(16,), eps_init=1.0, eps_end=1.0)

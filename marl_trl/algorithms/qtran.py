@@ -4,7 +4,7 @@ agents' greedy next action, ``L_opt = (Σ_i Q_i(ū_i) − Q̂_jt(s, ū) + V_jt(s
 ``L_nopt = min(Σ_i Q_i(u_i) − Q̂_jt(s, u) + V_jt(s), 0)²`` at the taken one (``Q̂_jt`` without gradient). The loss is
 :class:`marl_trl.objectives.QTRANLoss`.
 
->>> import envs
+>>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> parts = build("qtran", envs.make_env("matrix", preset="qtran", num_envs=4, seed=0), hidden_sizes=(8,))
 >>> parts.loss_keys

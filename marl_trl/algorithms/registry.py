@@ -3,7 +3,7 @@ built from the ``SPECS`` each family file declares, and what works on it: names,
 check that refuses an env *before* anything is built, per-group plan resolution (checkpoint paths become policy
 modules here) and :func:`build`.
 
->>> import envs
+>>> from marl_trl import envs
 >>> list_algorithms()  # doctest: +NORMALIZE_WHITESPACE
 ['coma', 'cw_qmix', 'iddpg', 'ippo', 'iql', 'isac', 'maddpg', 'mappo', 'masac', 'ow_qmix', 'qmix', 'qplex', 'qtran',
  'vdn']

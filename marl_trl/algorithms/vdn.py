@@ -1,7 +1,7 @@
 """VDN: value decomposition networks (Sunehag et al. 2017) — ``Q_tot = Σ_i Q_i`` trained on the team reward, TorchRL's
 ``QMixerLoss`` with its ``VDNMixer``.
 
->>> import envs
+>>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> parts = build("vdn", envs.make_env("navigation", num_envs=2, seed=0), hidden_sizes=(8,))
 >>> type(parts.loss).__name__, type(parts.loss.mixer_network.module).__name__
@@ -38,7 +38,7 @@ class VDNConfig(QLearningConfig, DoubleQFields):
 def build_vdn(env: EnvBase, cfg: VDNConfig) -> AlgorithmParts:
     """VDN: ``QMixerLoss`` with ``VDNMixer`` (``Q_tot = sum_i Q_i``) on the agent-mean team reward.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> parts = build_vdn(envs.make_env("navigation", num_envs=2, seed=0), VDNConfig(hidden_sizes=(8,)))
     >>> type(parts.loss.mixer_network.module).__name__
     'VDNMixer'

@@ -4,7 +4,7 @@ greedy next action; ``L = (Q̂*(s, u) − y)² + w(s, u) (Q_tot(s, u) − y)²``
 (optimistic, ``"ow_qmix"``) or where ``u`` is the greedy action or ``y > Q̂*(s, û)`` (centrally weighted,
 ``"cw_qmix"``), else ``wqmix_alpha``. The loss is :class:`marl_trl.objectives.WeightedQMIXLoss`.
 
->>> import envs
+>>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> parts = build("cw_qmix", envs.make_env("matrix", preset="qtran", num_envs=4, seed=0), hidden_sizes=(8,))
 >>> parts.loss.weighting, parts.loss_keys

@@ -27,10 +27,9 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs import EnvBase
 
-import envs as _envs
-from envs.core import navigation as _navigation
-from envs.core import simple_spread as _spread
-
+from .. import envs as _envs
+from ..envs.core import navigation as _navigation
+from ..envs.core import simple_spread as _spread
 from ..nn import RandomActions
 from .episodes import episode_returns, normalized
 

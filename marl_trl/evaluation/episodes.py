@@ -30,7 +30,7 @@ class RunningReturns:
     """Per-row running returns of every reward group of ``env``; :meth:`update` adds rewards and hands back the
     returns of the episodes that ended, per group, in the order they ended.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> env = envs.make_env("two_step", num_envs=4, seed=0)
     >>> tracker = RunningReturns(env)
     >>> ended = tracker.update(env.rollout(4, break_when_any_done=False))  # two 2-step episodes per row

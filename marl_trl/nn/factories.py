@@ -4,7 +4,7 @@ every algorithm file assembles, and the shortest path to a policy in a hand-writ
 A config is anything with the fields a factory reads (an algorithm's config from
 ``marl_trl.default_config(name)`` has them all), so the same one-liner serves ``marl_trl.train`` and a plain loop:
 
->>> import envs
+>>> from marl_trl import envs
 >>> from marl_trl import default_config
 >>> from marl_trl.nn import make_q_policy
 >>> env = envs.make_env("navigation", num_envs=4, seed=0)
@@ -83,7 +83,9 @@ def make_q_policy(env: EnvBase, group: str, cfg: Any,
     Reads ``(group, "observation") [*B, n, obs_dim]``; writes ``(group, "action_value") [*B, n, A]`` (or
     ``value_key``), ``(group, "action") [*B, n]`` (the argmax) and ``(group, "chosen_action_value") [*B, n, 1]``.
 
-    >>> import envs, torch
+    >>> import torch
+
+    >>> from marl_trl import envs
     >>> from marl_trl import default_config
     >>> env = envs.make_env("navigation", num_envs=4, seed=0)
     >>> policy, egreedy = make_q_policy(env, "agents", default_config("qmix", hidden_sizes=(8,)))
@@ -129,7 +131,7 @@ def make_qmixer(state_shape, n_agents: int, cfg: Any, device) -> QMixer:
 def make_ppo_actor(env: EnvBase, group: str, cfg: Any) -> ProbabilisticActor:
     """Stochastic decentralised actor of ``group``: ``Categorical`` (discrete) or ``TanhNormal`` (continuous).
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> from marl_trl import default_config
     >>> env = envs.make_env("navigation", num_envs=4, seed=0, continuous_actions=True)
     >>> td = make_ppo_actor(env, "agents", default_config("mappo", hidden_sizes=(8,)))(env.reset())
@@ -181,7 +183,7 @@ def make_critic(env: EnvBase, group: str, cfg, centralised: bool, others: tuple[
     (the group's discrete actions read as one-hots). ``own_action=False`` (discrete SAC): the values of every action of
     agent ``i``, ``Q_i(o_i, ·)`` / ``Q_i(x, ·)`` ``[*B, n, A]`` at ``(group, "action_value")``.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> from marl_trl import default_config
     >>> env = envs.make_env("navigation", num_envs=2, seed=0)
     >>> make_critic(env, "agents", default_config("maddpg", hidden_sizes=(8,)), True, own_action=False)(env.reset())[

@@ -18,7 +18,9 @@ feed-forward policy). :class:`SequenceChunks` cuts a collected batch ``[*E, T]``
 replay buffer and marks, for the TD targets' unroll over ``"next"``, the steps where a new episode began inside a
 sequence.
 
->>> import envs, torch
+>>> import torch
+
+>>> from marl_trl import envs
 >>> from tensordict.nn import TensorDictModule, TensorDictSequential
 >>> from marl_trl.nn import MultiAgentGRU
 >>> gru = MultiAgentGRUModule(MultiAgentGRU(2, 2, n_agents=2, hidden_size=8), group="agents",
@@ -148,7 +150,7 @@ def recurrent_env(env: EnvBase, policy) -> EnvBase:
     is there already) and each module's primer (unless its hidden state is registered already). A feed-forward policy
     gets ``env`` back unchanged.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> from marl_trl.nn import MultiAgentGRU
     >>> gru = MultiAgentGRUModule(MultiAgentGRU(2, 2, 2, hidden_size=4), "agents", ("agents", "action_value"))
     >>> env = recurrent_env(envs.make_env("memory", num_envs=3), gru)

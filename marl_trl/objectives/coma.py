@@ -6,7 +6,9 @@ writes ``("agents", "advantage")`` and returns ``{"loss_actor", "loss_critic", "
 
 Example, in a plain TorchRL loop:
 
->>> import envs, torch
+>>> import torch
+
+>>> from marl_trl import envs
 >>> from tensordict.nn import TensorDictModule
 >>> from torchrl.envs import TransformedEnv
 >>> from marl_trl import default_config

@@ -7,7 +7,9 @@ the root team reward.
 
 Example, in a plain TorchRL loop:
 
->>> import envs, torch
+>>> import torch
+
+>>> from marl_trl import envs
 >>> from torchrl.envs import TransformedEnv
 >>> from tensordict.nn import TensorDictSequential
 >>> from marl_trl import default_config
@@ -49,7 +51,7 @@ class DoubleQMixerLoss(QMixerLoss):
     The rest is ``QMixerLoss``'s: predicted ``Q_tot(s, u)`` of the online networks, the target from the value
     estimator (TD(0) or TD(λ)) given the next values, ``{"loss": scalar}`` out. Discrete (categorical) actions.
 
-    >>> import envs
+    >>> from marl_trl import envs
     >>> from marl_trl.algorithms import build
     >>> parts = build("vdn", envs.make_env("two_step", num_envs=4, seed=0), double_q=True, hidden_sizes=(8,))
     >>> batch = parts.process_batch(parts.policy(envs.make_env("two_step", num_envs=4).rollout(2)))

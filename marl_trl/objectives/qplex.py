@@ -7,7 +7,9 @@ Reads ``("agents", "observation" | "action")``, the mixer input ``"state"`` (or 
 
 Example, in a plain TorchRL loop:
 
->>> import envs, torch
+>>> import torch
+
+>>> from marl_trl import envs
 >>> from torchrl.envs import TransformedEnv
 >>> from tensordict.nn import TensorDictSequential
 >>> from marl_trl import default_config

@@ -5,7 +5,9 @@ reward and flags under ``"next"``); returns ``{"loss_td", "loss_opt", "loss_nopt
 
 Example, in a plain TorchRL loop:
 
->>> import envs, torch
+>>> import torch
+
+>>> from marl_trl import envs
 >>> from torchrl.envs import TransformedEnv
 >>> from tensordict.nn import TensorDictSequential
 >>> from marl_trl import default_config
