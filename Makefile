@@ -19,7 +19,7 @@ TEST_WORKERS ?= auto
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 
-.PHONY: venv install install-test install-bench test test-slow demo bench lock test-latest test-floor clean
+.PHONY: venv install install-test install-bench install-docs test test-slow docs demo bench lock test-latest test-floor clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -37,11 +37,18 @@ install-test: venv
 install-bench: venv
 	$(PIP) install --quiet -c $(LOCK) -e ".[bench]"
 
+install-docs: venv
+	$(PIP) install --quiet -c $(LOCK) -e ".[docs]"
+
 test: install-test
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "not slow"
 
 test-slow: install-test
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m slow
+
+# the docs site, built strict: a broken link, a missing page or an unknown API name fails
+docs: install-docs
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict  # not --quiet: it hides the warnings strict counts
 
 demo: install
 	$(PY) -m marl_trl demo
@@ -55,7 +62,7 @@ lock: venv
 	$(PIP) install --quiet "$(UV_SPEC)"
 	echo "$(TORCH_SPEC)" > $(VENV)/torch-pin.txt
 	links="$${UV_FIND_LINKS:-$${PIP_FIND_LINKS:-}}"; if [ -n "$$links" ]; then export UV_FIND_LINKS="$$links"; fi; \
-	$(VENV)/bin/uv pip compile pyproject.toml --extra test --extra bench --extra ray --python-version 3.11 \
+	$(VENV)/bin/uv pip compile pyproject.toml --extra test --extra bench --extra ray --extra docs --python-version 3.11 \
 		--constraint $(VENV)/torch-pin.txt --custom-compile-command "make lock" --no-emit-find-links \
 		--no-emit-index-url --quiet --output-file $(LOCK)
 

@@ -23,7 +23,6 @@ agent-wise tensors are ``[*B, T, n, ·]`` and TD(λ) runs along ``T``. Discrete 
 unrolls along ``T`` from the stored hidden state).
 
 >>> import torch
-
 >>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> env = envs.make_env("navigation", num_envs=4, seed=0)

@@ -35,7 +35,6 @@ layers, one update per 100 collected frames, and gradient clip 0.5 as in the aut
 rather than the paper's 0.01 and the buffer holds 1e5 transitions rather than 1e6 (see the fields).
 
 >>> import torch
-
 >>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> env = envs.make_env("navigation", num_envs=4, seed=0)

@@ -36,7 +36,6 @@ no minibatch splitting). These learn slowly on a 2-core CPU budget; ``benchmarks
 overrides it uses on navigation (shorter horizon, smaller batches, several minibatches) and what each bought.
 
 >>> import torch
-
 >>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> env = envs.make_env("simple_tag", num_envs=4, seed=0)

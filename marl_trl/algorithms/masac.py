@@ -25,7 +25,6 @@ writes ``(g, "action")`` (``[*B, n, A]`` float in the ``Bounded`` box, or ``[*B,
 [*B, n, 1]``, and returns ``loss_actor``, ``loss_qvalue``, ``loss_alpha`` (and ``alpha``, ``entropy``).
 
 >>> import torch
-
 >>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> env = envs.make_env("navigation", num_envs=4, seed=0, continuous_actions=True)

@@ -3,7 +3,6 @@ from the root ``"state"`` (or, without one, the agents' joint observations), Tor
 ``QMixer`` (or :class:`~marl_trl.nn.DeepHyperQMixer`, two-layer hypernetworks) on the agent-mean team reward.
 
 >>> import torch
-
 >>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
 >>> env = envs.make_env("two_step", num_envs=8, seed=0)

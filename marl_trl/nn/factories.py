@@ -84,7 +84,6 @@ def make_q_policy(env: EnvBase, group: str, cfg: Any,
     ``value_key``), ``(group, "action") [*B, n]`` (the argmax) and ``(group, "chosen_action_value") [*B, n, 1]``.
 
     >>> import torch
-
     >>> from marl_trl import envs
     >>> from marl_trl import default_config
     >>> env = envs.make_env("navigation", num_envs=4, seed=0)

@@ -19,7 +19,6 @@ replay buffer and marks, for the TD targets' unroll over ``"next"``, the steps w
 sequence.
 
 >>> import torch
-
 >>> from marl_trl import envs
 >>> from tensordict.nn import TensorDictModule, TensorDictSequential
 >>> from marl_trl.nn import MultiAgentGRU
@@ -29,7 +28,8 @@ sequence.
 ...                                                     [("agents", "action")]))
 >>> env = recurrent_env(envs.make_env("memory", num_envs=4, seed=0), policy)
 >>> rollout = env.rollout(6, policy)
->>> rollout["agents", "rnn_hidden"].shape, bool(rollout["agents", "rnn_hidden"][:, 0].eq(0).all())
+>>> hidden = rollout["agents", "rnn_hidden"]
+>>> hidden.shape, bool(hidden[:, 0].eq(0).all())
 (torch.Size([4, 6, 2, 8]), True)
 >>> with set_recurrent_mode(True):  # the whole sequence in one call reproduces the step-by-step outputs
 ...     replay = gru(rollout.exclude(("agents", "action_value")))
@@ -191,7 +191,8 @@ class SequenceChunks:
     >>> td = TensorDict({"is_init": torch.zeros(2, 10, 1, dtype=torch.bool), "x": torch.arange(20.).reshape(2, 10)},
     ...                 batch_size=[2, 10])
     >>> chunks = SequenceChunks(4)(td)
-    >>> chunks.shape, chunks["x"][:3].tolist()
+    >>> x = chunks["x"]
+    >>> chunks.shape, x[:3].tolist()
     (torch.Size([6, 4]), [[0.0, 1.0, 2.0, 3.0], [10.0, 11.0, 12.0, 13.0], [4.0, 5.0, 6.0, 7.0]])
     """
 

@@ -7,7 +7,6 @@ writes ``("agents", "advantage")`` and returns ``{"loss_actor", "loss_critic", "
 Example, in a plain TorchRL loop:
 
 >>> import torch
-
 >>> from marl_trl import envs
 >>> from tensordict.nn import TensorDictModule
 >>> from torchrl.envs import TransformedEnv

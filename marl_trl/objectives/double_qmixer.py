@@ -8,7 +8,6 @@ the root team reward.
 Example, in a plain TorchRL loop:
 
 >>> import torch
-
 >>> from marl_trl import envs
 >>> from torchrl.envs import TransformedEnv
 >>> from tensordict.nn import TensorDictSequential

@@ -8,7 +8,6 @@ Reads ``("agents", "observation" | "action")``, the mixer input ``"state"`` (or 
 Example, in a plain TorchRL loop:
 
 >>> import torch
-
 >>> from marl_trl import envs
 >>> from torchrl.envs import TransformedEnv
 >>> from tensordict.nn import TensorDictSequential

@@ -6,7 +6,6 @@ reward and flags under ``"next"``); returns ``{"loss_td", "loss_opt", "loss_nopt
 Example, in a plain TorchRL loop:
 
 >>> import torch
-
 >>> from marl_trl import envs
 >>> from torchrl.envs import TransformedEnv
 >>> from tensordict.nn import TensorDictSequential

@@ -7,7 +7,6 @@ Reads what :class:`~marl_trl.objectives.JointQLoss` reads, plus the central util
 Example, in a plain TorchRL loop:
 
 >>> import torch
-
 >>> from marl_trl import envs
 >>> from torchrl.envs import TransformedEnv
 >>> from tensordict.nn import TensorDictSequential
