@@ -79,3 +79,4 @@ nav:
       - api/evaluation.md
       - api/envs.md
       - api/transforms.md
+      - api/render.md

@@ -29,7 +29,8 @@ _EXPORTS = {
     "wrap_pettingzoo": "environments", "baselines": "evaluation", "evaluate": "evaluation.protocol",
     "heldout_evaluation": "evaluation.protocol", "recurrent_env": "nn.recurrent", "list_presets": "presets",
     "LeagueResult": "selfplay.league_play", "league": "selfplay.league_play", "RunConfig": "trainer",
-    "TrainResult": "trainer", "sweep": "trainer", "train": "trainer",
+    "TrainResult": "trainer", "sweep": "trainer", "train": "trainer", "render": "animation",
+    "write_report": "trainer.run_report",
 }
 #: subpackages reachable as attributes (``marl_trl.algorithms.build``) without importing them first
 _SUBPACKAGES = ("algorithms", "envs", "evaluation", "nn", "objectives", "selfplay", "trainer")
@@ -37,7 +38,7 @@ _SUBPACKAGES = ("algorithms", "envs", "evaluation", "nn", "objectives", "selfpla
 __all__ = ["LeagueResult", "RunConfig", "TrainResult", "algorithms", "baselines", "build", "cap_episodes", "describe",
            "default_config", "default_group_map", "envs", "episode_limit", "evaluate", "heldout_evaluation", "league",
            "list_presets", "list_algorithms", "list_envs", "load_policy", "make_env", "mpe2_module", "recurrent_env",
-           "sweep", "train", "wrap_pettingzoo"]
+           "render", "sweep", "train", "wrap_pettingzoo", "write_report"]
 __version__ = "0.1.0"
 
 

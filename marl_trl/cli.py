@@ -1,10 +1,12 @@
-"""Command line: ``marl-trl train|eval|export|league|sweep|envs|algorithms|presets|demo`` (``python -m marl_trl ...``
-works too).
+"""Command line: ``marl-trl train|eval|export|render|report|league|sweep|envs|algorithms|presets|demo``
+(``python -m marl_trl ...`` works too).
 
     marl-trl train mappo --env navigation --env-arg observe_agents=True    # the shipped preset of that triple
     marl-trl train qmix --env navigation --frames 300000 --seed 0 --log-dir runs/qmix-nav --set lr=1e-3
     marl-trl eval runs/qmix-nav/checkpoint.pt --episodes 2000
     marl-trl export runs/qmix-nav --out qmix-nav-policy.pt     # the greedy policy alone: marl_trl.load_policy
+    marl-trl render runs/qmix-nav --out qmix-nav.gif --episodes 3   # 'random' instead of the run: same episodes
+    marl-trl report runs/qmix-nav                              # its report.md again
     marl-trl league --env simple_tag --generations 4 --log-dir runs/league   # main agents, exploiters, PFSP
     marl-trl sweep vdn qmix --env navigation --seeds 0 1 2 --frames 100000 --out runs/nav-sweep  # IQM, curves
     marl-trl envs
@@ -142,6 +144,24 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", action="append", default=[], type=parse_assignment, metavar="KEY=VALUE",
                     help="run setting or config field of every run (repeatable), e.g. --set eval_episodes=50")
 
+    rd = sub.add_parser("render", help="an animated GIF of a policy's greedy episodes (particle envs)")
+    rd.add_argument("source", metavar="CHECKPOINT_OR_RUN_DIR",
+                    help="a run folder holding checkpoint.pt, a checkpoint, a policy file (marl-trl export), or "
+                         "'random' (uniform random actions; needs --env)")
+    rd.add_argument("--out", default="rollout.gif", help="the GIF to write (default: rollout.gif; its folder must "
+                                                         "exist)")
+    rd.add_argument("--env", default=None, help="registered env (default: the checkpoint's)")
+    rd.add_argument("--env-arg", action="append", default=[], type=parse_assignment, metavar="KEY=VALUE",
+                    help="env argument (repeatable), e.g. --env-arg n_agents=4")
+    rd.add_argument("--episodes", type=int, default=1, help="episodes, one after the other (default 1)")
+    rd.add_argument("--seed", type=int, default=0,
+                    help="seed of the episodes (default 0): the same seed shows every policy the same episodes")
+    rd.add_argument("--max-steps", type=int, default=None, help="the most steps shown of an episode (default: all)")
+    rd.add_argument("--fps", type=float, default=None, help="frames per second (default 8)")
+
+    report = sub.add_parser("report", help="write a run folder's report.md again (what train writes at its end)")
+    report.add_argument("run_dir", metavar="RUN_DIR", help="a run folder holding config.json and result.json")
+
     sub.add_parser("envs", help="list the registered envs")
     sub.add_parser("algorithms", help="list the registered algorithms")
     pr = sub.add_parser("presets", help="list the shipped presets (what train uses by default)")
@@ -227,6 +247,23 @@ def _run(args: argparse.Namespace) -> int:
 
         out = export_checkpoint(args.source, args.out)
         print(json.dumps({"policy": str(out), "bytes": out.stat().st_size}))
+        return 0
+    if args.command == "render":
+        from PIL import Image
+
+        from .animation import DEFAULT_FPS
+
+        out = marl_trl.render(args.source, args.env, args.out, episodes=args.episodes, seed=args.seed,
+                              max_steps=args.max_steps, fps=args.fps if args.fps is not None else DEFAULT_FPS,
+                              env_kwargs=dict(args.env_arg))
+        with Image.open(out) as gif:
+            frames = gif.n_frames
+        print(json.dumps({"gif": str(out), "frames": frames, "episodes": args.episodes, "bytes": out.stat().st_size}))
+        return 0
+    if args.command == "report":
+        from .trainer.run_report import write_report
+
+        print(json.dumps({"report": str(write_report(args.run_dir))}))
         return 0
     if args.command == "eval":
         out = marl_trl.evaluate(args.checkpoint, episodes=args.episodes, seed=args.seed,

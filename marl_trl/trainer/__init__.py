@@ -9,6 +9,7 @@
 - :mod:`.updates` — replay buffers and the off-/on-policy update steps.
 - :mod:`.offline` — fitting a loss on a fixed dataset.
 - :mod:`.reporting` — loggers, the progress bar and the learning-curve plot.
+- :mod:`.run_report` — a run folder's one-page ``report.md`` (:func:`~.run_report.write_report`).
 """
 
 from .settings import RunConfig

@@ -98,7 +98,7 @@ class RunConfig:
     total_frames: int | None = None
     #: seeds torch, the env and the replay-buffer sampling; same seed on the same CPU, same history
     seed: int = 0
-    #: batch size of a registered env; ``None``: the preset's, else 64
+    #: batch size of a registered env; ``None``: the preset's, else 50
     num_envs: int | None = None
     #: the run folder: config.json, checkpoint, logs, learning curve, result.json. ``None``: a new
     #: ``runs/<algorithm>-<env>-<YYYYmmdd-HHMMSS>-seed<s>/`` (``$MARL_TRL_RUNS`` instead of ``runs``; a resumed run:

@@ -46,6 +46,7 @@ from .collection import check_backend, run_collection
 from .loop import Loop, make_loop
 from .reporting import close_logger, log_scalars, plot_learning_curve, quiet_torchrl, show_progress
 from .resolve import replay_settings, resolve_env, resolve_run
+from .run_report import CURVE_FILE, write_report
 from .runfolder import CONFIG_FILE, RESULT_FILE, write_json, write_run_config
 from .settings import RunConfig, split_overrides
 from .state import RunState
@@ -312,7 +313,8 @@ def _finish(loop: Loop, train_env: EnvBase) -> TrainResult:
     if loop.log_path is not None:
         title = f"{run.algorithm} on {run.env_name or type(train_env).__name__}" + "".join(
             f", {k}={v}" for k, v in run.env_kwargs.items())
-        plot_learning_curve(run.history, loop.log_path / "learning_curve.png", title, loop.baseline)
+        plot_learning_curve(run.history, loop.log_path / CURVE_FILE, title, loop.baseline)
+        write_report(loop.log_path)  # report.md: config.json, result.json and the curve on one page
         log_scalars(loop.logger, {"final/eval_return": res["mean"],
                                   **({"final/normalized_score": score} if score is not None else {})}, run.frames)
     close_logger(loop.logger, given=s.logger)  # a W&B run ends here; a Logger the caller gave stays open
