@@ -7,7 +7,7 @@ updates, from the run's own history; start-up excluded), the start-up and shut-d
 imports, Ray), the weight-sync seconds per update, the policy lag (asynchronous backends) and the held-out
 normalized score (2,000 episodes, random/oracle on the same episodes). Runs go one after another in this process,
 so the ratios against ``single`` compare runs of one sweep on one machine state. Each finished run appends a JSON
-line to ``benchmarks/results/collector_backends.jsonl``; ``--table`` writes ``collector_backends.md``.
+row to benchmark ``collector_backends`` of the results store; ``--table`` prints the table of every stored run.
 
     python benchmarks/collector_backends.py mappo qmix --configs single multisync:1 multiasync:1 ray:1 --seeds 0
     python benchmarks/collector_backends.py --table
@@ -16,13 +16,12 @@ line to ``benchmarks/results/collector_backends.jsonl``; ``--table`` writes ``co
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import statistics
 import time
 
 import torch
-from results_io import RESULTS, append_line, machine
+from results_io import RESULTS, append_line, load, machine
 
 import marl_trl
 
@@ -76,7 +75,8 @@ def table(rows: list[dict]) -> str:
            "train() call (worker start-up, shut-down and the final evaluation included); ratio: fps over "
            "`single`'s in the same sweep and seed (the latest `single` run before it, so interleaved repeats pair "
            "up); fpb: frames per batch; CPU s: user + system seconds of the learner process / of its "
-           "multiprocessing workers (not Ray's). Machine: " + (rows[0]["machine"] if rows else "?") + ".", "",
+           "multiprocessing workers (not Ray's). Machine: " + (rows[0].get("machine") or rows[0].get("cpu") or "?"
+                                                               if rows else "?") + ".", "",
            "| algorithm | frames | fpb | backend | workers | seed | fps | ratio vs single | loop s | total s | sync ms "
            "| lag (mean / max) | CPU s | score |",
            "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|"]
@@ -131,7 +131,7 @@ def main() -> None:
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p.add_argument("--frames", type=int, default=None, help="frames per run (default: mappo 240k, qmix 80k)")
     p.add_argument("--threads", type=int, default=1, help="torch threads of the learner (workers use 1)")
-    p.add_argument("--table", action="store_true", help="rewrite the markdown table from the JSON lines")
+    p.add_argument("--table", action="store_true", help="print the table of every run in the store")
     args = p.parse_args()
     if not args.table:
         sweep = time.strftime("%Y%m%d-%H%M%S")
@@ -141,8 +141,7 @@ def main() -> None:
                     row = run(algorithm, config, seed, args.frames or FRAMES[algorithm], args.threads)
                     row["sweep"] = sweep
                     append_line(OUT, row, echo=True)
-    rows = [json.loads(line) for line in OUT.read_text().splitlines()] if OUT.exists() else []
-    (RESULTS / "collector_backends.md").write_text(table(rows))
+    print(table(load(OUT.stem, superseded=True)))
 
 
 if __name__ == "__main__":

@@ -17,7 +17,8 @@ the actor's forward without gradients (the collector's policy calls), ``ComputeA
     python benchmarks/collector_throughput.py                       # full table (B = 32, 1024, 8192)
     python benchmarks/collector_throughput.py --num-envs 32 1024 --repeats 3 --profile-iterations 8
 
-Writes benchmarks/results/collector_throughput.json and .md.
+Each collection row, and the training-iteration profile (``kind: profile``), is a row of benchmark
+``collector_throughput`` in the results store; the tables are printed.
 """
 
 from __future__ import annotations
@@ -261,7 +262,9 @@ def main(argv=None) -> dict:
         result["profile"] = profile_iteration(max(3, args.profile_iterations))
         print(f"training iteration: env {result['profile']['env_share']:.0%}, networks "
               f"{result['profile']['networks_share']:.0%}", flush=True)
-    save("collector_throughput", result, markdown(result), args.out)
+    shared = {k: v for k, v in result.items() if k not in ("rows", "profile")}
+    profile = [{**result["profile"], "kind": "profile"}] if "profile" in result else []
+    save("collector_throughput", {**shared, "rows": result["rows"] + profile}, out=args.out)
     print(markdown(result))
     return result
 

@@ -2,7 +2,8 @@
 
 The base recipe (96 envs, 2,400-frame batches in 3 minibatches x 4 epochs, lr 1e-3, gamma 0.9, lambda 0.8, 600k
 frames) is the first one measured; ``CONFIG`` (JSON) overrides it. Appends one JSON line (held-out normalized score on
-2,000 episodes, return, wall time, the periodic evaluations' scores) to ``benchmarks/results/coma_navigation.jsonl``.
+2,000 episodes, return, wall time, the periodic evaluations' scores) to benchmark ``coma_navigation`` of the results
+store.
 
     python benchmarks/coma_navigation.py clip-norm coma '{"clip_epsilon": 0.2, "normalize_advantage": true}' 0
 """

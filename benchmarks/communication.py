@@ -3,8 +3,7 @@
     python benchmarks/communication.py --variants none tarmac-1 commnet-1 --seeds 0 1 2
     python benchmarks/communication.py --variants tarmac-2 commnet-2 --seeds 0
     python benchmarks/communication.py --picture            # the attention PNG of the last tarmac-1 seed-0 run
-    python benchmarks/communication.py --picture --policy results/policies/mappo-navigation-tarmac-seed0.pt
-    python benchmarks/communication.py --table              # rewrite the table from the JSON
+    python benchmarks/communication.py --picture --policy runs/policies/mappo-navigation-tarmac-seed0.pt
 
 With the default observation an agent sees its own position and the landmarks, never the other agents, so no
 per-agent rule beats 0.741 normalized (``benchmarks/decentralised_rules.py``): covering distinct landmarks needs
@@ -13,11 +12,12 @@ knowing where the others are heading. Messages can carry that. Every run is
 ``mappo-navigation``'s recipe plus the communication fields); its score is the held-out protocol of
 :func:`marl_trl.evaluation.protocol.heldout_evaluation` (2,000 unseen episodes, random and oracle on the same episodes).
 
-Runs are appended to ``benchmarks/results/communication.json`` one at a time; ``communication.md`` is the table.
-``--picture`` retrains nothing: it reruns a saved TarMAC policy (``--policy``; default
-``results/communication_tarmac.pt``, or one ``benchmarks/presets.py --save-policies`` kept) on one held-out
-episode and draws, per step, who attends to whom (``results/communication_attention.png``; another policy's
-picture is ``results/communication_attention_<policy file stem>.png``).
+Each run is a row of benchmark ``communication`` in the results store, added as it finishes (the sweep's table is
+printed at the end; ``benchmarks/report.py`` renders the page). ``--picture`` retrains nothing: it reruns a saved
+TarMAC policy (``--policy``; default the last tarmac-1 seed-0 run's, ``runs/communication/tarmac-1-seed0.pt``, or one
+``benchmarks/presets.py --save-policies`` kept) on one held-out episode and draws, per step, who attends to whom
+(``docs/results/figures/communication_attention.png``; another policy's picture is
+``communication_attention_<policy file stem>.png`` beside it). Policies stay out of git (``runs/`` is ignored).
 """
 
 from __future__ import annotations
@@ -29,14 +29,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from results_io import RESULTS, machine, save  # benchmarks/ is on sys.path
+from results_io import add_run, machine  # benchmarks/ is on sys.path
+from results_store import DEFAULT_KEY as KEY
 
 import marl_trl
 from marl_trl.evaluation.stats import aggregate
 from marl_trl.nn.communication import CommAgentNet
 
 NAME = "communication"
-POLICY = RESULTS / "communication_tarmac.pt"
+ROOT = Path(__file__).resolve().parents[1]
+POLICY = ROOT / "runs" / "communication" / "tarmac-1-seed0.pt"
+FIGURES = ROOT / "docs" / "results" / "figures"  # the pictures the communication results page shows
 
 
 def parse_variant(name: str) -> dict:
@@ -116,7 +119,8 @@ def picture(policy_path=POLICY, episode_seed: int = marl_trl.evaluation.protocol
         ax.legend(fontsize=7)
     fig.tight_layout()
     # the default policy's picture keeps its name; another policy's is named after it
-    out = RESULTS / ("communication_attention.png" if Path(policy_path) == POLICY
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    out = FIGURES / ("communication_attention.png" if Path(policy_path) == POLICY
                      else f"communication_attention_{Path(policy_path).stem}.png")
     fig.savefig(out, dpi=90)
     print(f"wrote {out}; mean attention receiver x sender:\n{attn.mean(0).round(3)}")
@@ -130,37 +134,27 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--minibatch-size", type=int, default=800,
                     help="frames per PPO step (800: the table's runs; the mappo-navigation preset now uses 2400)")
-    ap.add_argument("--table", action="store_true")
     ap.add_argument("--picture", action="store_true")
     ap.add_argument("--policy", type=Path, default=POLICY, help="with --picture: the saved TarMAC policy to draw")
-    ap.add_argument("--note", default=None, help="how the sweep ran (load), kept in the JSON")
-    ap.add_argument("--out", default=NAME, help="results name (a sweep beside another writes its own file)")
-    ap.add_argument("--merge", nargs="+", default=[], help="results names to merge into --out (with --table)")
+    ap.add_argument("--note", default="", help="how the sweep ran (load), kept in each row")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.picture:
-        picture(args.policy if args.policy.is_absolute() else Path(__file__).resolve().parent / args.policy)
+        picture(args.policy if args.policy.is_absolute() else ROOT / args.policy)
         return
-    path = RESULTS / f"{args.out}.json"
-    old = json.loads(path.read_text()) if path.exists() else {}
-    rows, note = old.get("rows", []), args.note if args.note is not None else old.get("note", "")
-    for name in args.merge:
-        extra = json.loads((RESULTS / f"{name}.json").read_text())["rows"]
-        keys = {(r["variant"], r["seed"], r["frames"]) for r in extra}
-        rows = [r for r in rows if (r["variant"], r["seed"], r["frames"]) not in keys] + extra
-    for variant in args.variants if not args.table else []:
+    rows = []
+    for variant in args.variants:
         parse_variant(variant)
         for seed in args.seeds:
             row, result = run_one(variant, seed, args.frames, args.minibatch_size)
-            rows = [r for r in rows if (r["variant"], r["seed"], r["frames"]) != (variant, seed, row["frames"])]
-            rows.append(row)
+            rows.append(add_run(NAME, {**row, "note": args.note}, key=(*KEY, "minibatch_size")))
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
             if variant == "tarmac-1" and seed == 0:
+                POLICY.parent.mkdir(parents=True, exist_ok=True)
                 torch.save(result.policy, POLICY)
-            save(args.out, {"machine": machine(), "note": note, "rows": rows}, table(rows, note))
-    save(args.out, {"machine": machine(), "note": note, "rows": rows}, table(rows, note))
-    print(table(rows, note))
+    if rows:
+        print(table(rows, args.note))
 
 
 if __name__ == "__main__":

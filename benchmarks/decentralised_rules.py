@@ -14,7 +14,7 @@ The best of them bounds from below what a learner with the local observation can
 
     python benchmarks/decentralised_rules.py          # 4,000 episodes per rule, discrete and continuous actions
 
-Results go to ``benchmarks/results/decentralised_rules.json`` / ``.md``.
+Each rule is a row of benchmark ``decentralised_rules`` in the results store; the table is printed.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def main() -> None:
         else:
             lines.append(f"| {r['actions']} | {r['rule']} | {r['return']:.2f} | {r['normalized_score']:.3f} |")
     md = "\n".join(lines) + "\n"
-    save("decentralised_rules", {"rows": rows}, md)
+    save("decentralised_rules", {"rows": [{**r, "label": f"{r['actions']}/{r['rule']}"} for r in rows]})
     print(md)
 
 

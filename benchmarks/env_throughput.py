@@ -8,7 +8,8 @@ times, and the median is kept (these machines are noisy), so the ratios printed 
     python benchmarks/env_throughput.py --num-envs 1024 --envs simple_spread simple_spread_po simple_spread_po_masked \
         simple_tag simple_tag_po --name env_throughput_po     # partial observability vs full observation
 
-Writes benchmarks/results/env_throughput.json and .md.
+Each (env, num_envs) is a row of benchmark ``env_throughput`` in the results store (``--name`` names the sweep);
+the table is printed.
 """
 
 from __future__ import annotations
@@ -161,7 +162,7 @@ def main(argv=None) -> dict:
             print(format_row(row), flush=True)
 
     result = {"machine": machine(), "torch_threads": 1, "repeats": args.repeats, "rows": rows}
-    save(args.name, result, markdown(result), args.out)
+    save(args.name, result, out=args.out, benchmark="env_throughput")
     print(markdown(result))
     return result
 

@@ -1,6 +1,6 @@
 """What an exploration schedule costs per collected frame once it has ended: TorchRL 0.14's ``EGreedyModule.step``
 (one frame at a time, a no-op after the end) against the trainer's ``advance_schedule``, side by side in one run.
-Writes ``benchmarks/results/exploration_schedule.json``.
+One row of benchmark ``exploration_schedule`` in the results store.
 
     python benchmarks/exploration_schedule.py --frames 200000 --threads 1
 """

@@ -8,7 +8,7 @@
    side by side in one process.
 
 Without a GPU it says so and exits 0 (CI has none; the same copy-and-sync path runs there with ``device="cpu"`` in
-the default test suite: tests/test_collection.py). Results: ``benchmarks/results/gpu_check.{json,md}``.
+the default test suite: tests/test_collection.py). Results: one row of benchmark ``gpu_check`` in the results store.
 
     python benchmarks/gpu_check.py                # cuda if there is one
     python benchmarks/gpu_check.py --device cpu   # the whole check, CPU against CPU

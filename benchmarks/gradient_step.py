@@ -5,7 +5,8 @@ backward, gradient clipping, the optimiser step and the target-network update.
 Each cell is a short ``marl_trl.train`` run (navigation ``observe_agents=True``, 64 envs, 1,600-frame batches = 64
 whole episodes, ``updates_per_batch`` steps per batch) with timers wrapped around those calls, so the measured path
 is the trainer's own. Runs go one after another on the threads given (``--threads``, default 2 = the whole machine:
-run it alone). Writes ``benchmarks/results/gradient_step.json`` and ``.md`` after every cell.
+run it alone). Each cell is a row of benchmark ``gradient_step`` in the results store, added as it finishes; the
+table is printed at the end.
 
     python benchmarks/gradient_step.py                          # 7 losses x {128, 512, 2048} x {mlp, gru}
     python benchmarks/gradient_step.py --algorithms qmix --batch-sizes 512 --agent-nets mlp
@@ -14,13 +15,12 @@ run it alone). Writes ``benchmarks/results/gradient_step.json`` and ``.md`` afte
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections import defaultdict
 from contextlib import contextmanager
 
 import torch
-from results_io import RESULTS, machine, patched, save  # benchmarks/ is on sys.path
+from results_io import machine, patched, save  # benchmarks/ is on sys.path
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import TargetNetUpdater
@@ -99,12 +99,7 @@ def main() -> None:
     p.add_argument("--batches", type=int, default=6, help="collected batches of 1,600 frames per cell")
     p.add_argument("--updates", type=int, default=20, help="gradient steps per batch")
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--table", action="store_true", help="only rewrite gradient_step.md from gradient_step.json")
     args = p.parse_args()
-    if args.table:
-        data = json.loads((RESULTS / "gradient_step.json").read_text())
-        (RESULTS / "gradient_step.md").write_text(markdown(data["rows"], data["header"]))
-        return
     torch.set_num_threads(args.threads)
     header = (f"Gradient steps of the value losses (`python benchmarks/gradient_step.py`), navigation "
               f"observe_agents=True (3 agents), {args.batches} batches x {args.updates} updates per cell, "
@@ -119,8 +114,8 @@ def main() -> None:
                 print(f"{algorithm:8s} {net} batch {bs:5d}: {r['updates_per_s']:6.1f} updates/s "
                       f"{r['samples_per_s']:9,.0f} samples/s  " + " ".join(
                           f"{p} {100 * v:.0f}%" for p, v in r["shares"].items()), flush=True)
-                save("gradient_step", {"machine": machine(), "threads": args.threads, "header": header, "rows": rows},
-                     markdown(rows, header))
+                save("gradient_step", {"machine": machine(), "threads": args.threads, "header": header, "rows": rows})
+    print(markdown(rows, header))
 
 
 if __name__ == "__main__":

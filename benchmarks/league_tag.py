@@ -10,19 +10,20 @@
 3. Cross-play on the league's evaluation episodes (200 greedy episodes, seed 4242): self-play's final adversaries
    and prey against each other and against the league's final mains.
 
-Writes ``benchmarks/results/<--out>/`` (default ``league``; league.json, payoff.md, payoff.png, ratings.png,
-summary.json/md).
+One row of benchmark ``league_tag`` in the results store: the league's entries, payoff table and rating history
+(``league.json`` of its run folder), the checks and cross-play beside them; the run folder (``--log-dir``) keeps the
+checkpoints and the payoff / rating pictures; the summary is printed.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
+from pathlib import Path
 
 import torch
-from results_io import RESULTS, machine  # benchmarks/ is on sys.path
+from results_io import machine, save  # benchmarks/ is on sys.path
 
 import marl_trl
 from marl_trl.algorithms.groups import group_module
@@ -43,7 +44,7 @@ def main() -> None:
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--log-dir", default="runs/league-bench")
     ap.add_argument("--note", default="")
-    ap.add_argument("--out", default="league", help="results folder under benchmarks/results (one per seed)")
+    ap.add_argument("--out", default="league", help="the run's name in the store (one per seed)")
     args = ap.parse_args()
     start = time.perf_counter()
     out = marl_trl.league(env="simple_tag", generations=args.generations,
@@ -65,14 +66,14 @@ def main() -> None:
              "league_adv_vs_league_prey": catches(lg["adversaries"], lg["agents"], env, seed),
              "league_adv_vs_selfplay_prey": catches(lg["adversaries"], sp["agents"], env, seed),
              "selfplay_adv_vs_league_prey": catches(sp["adversaries"], lg["agents"], env, seed)}
-    out_dir = RESULTS / args.out
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for f in ("league.json", "payoff.md", "payoff.png", "ratings.png"):
-        shutil.copyfile(f"{args.log_dir}/{f}", out_dir / f)
     summary = {"machine": machine(), "note": args.note, "generations": args.generations,
                "frames_per_generation": args.frames_per_generation, "league_wall_s": league_s,
                "selfplay_wall_s": plain_s, "threads": torch.get_num_threads(), "checks": out.checks, "cross": cross}
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    league = json.loads(Path(args.log_dir, "league.json").read_text())
+    summary.pop("league_wall_s")  # the row's wall_s
+    save(args.out, {**summary, **league, "algorithm": league["args"]["learners"], "env": league["args"]["env"],
+                    "env_kwargs": league["args"]["env_kwargs"], "seed": league["args"]["seed"], "wall_s": league_s},
+         benchmark="league_tag")
     c = out.checks
     md = [f"`python benchmarks/league_tag.py --generations {args.generations} --frames-per-generation "
           f"{args.frames_per_generation} --seed {args.seed} --out {args.out}` ({machine()}, torch threads "
@@ -86,7 +87,6 @@ def main() -> None:
     md += [f"\nFinal prey caught less by every adversary than the first prey: **{c['final_prey_improves']}**", "",
            "| cross-play (200 episodes, seed 4242) | catches per episode |", "|---|---:|"]
     md += [f"| {k} | {v:.2f} |" for k, v in cross.items()]
-    (out_dir / "summary.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
 
 

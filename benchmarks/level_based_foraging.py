@@ -22,6 +22,9 @@ into a loop that sampling escapes (the value family's Q-policies stay greedy).
 
 Throughput: random actions through ``EnvBase.rollout`` of ``SerialEnv(8, LBForagingEnv)`` and of our navigation and
 simple_spread with 8 and 1,024 rows, interleaved in one run.
+
+Each run, and each throughput figure (``kind: throughput``), is a row of benchmark ``level_based_foraging`` in the
+results store, added as it finishes; the table is printed at the end.
 """
 
 from __future__ import annotations
@@ -29,15 +32,13 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import shlex
 import statistics
-import sys
 import time
 import warnings
 
 import lbforaging  # noqa: F401  (registers the Foraging-* gymnasium ids)
 import torch
-from results_io import RESULTS, machine, save  # benchmarks/ is on sys.path
+from results_io import add_run, machine, save  # benchmarks/ is on sys.path
 from torchrl.envs import LBForagingEnv, SerialEnv
 
 import marl_trl
@@ -172,43 +173,26 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=WORKERS, help="envs in the training SerialEnv")
     ap.add_argument("--eval-every", type=int, default=None, help="frames between periodic evaluations")
     ap.add_argument("--label", default="defaults", help="the recipe's name in the table")
-    ap.add_argument("--skip-throughput", action="store_true", help="keep the stored throughput table")
+    ap.add_argument("--skip-throughput", action="store_true", help="keep the stored throughput rows")
     ap.add_argument("--note", default=None, help="how the runs ran (load beside them), kept with each row")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
-    ap.add_argument("--out", default=NAME, help="results file name under benchmarks/results (default: %(default)s; "
-                                                "runs side by side need one each, merged afterwards)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    path = RESULTS / f"{args.out}.json"
-    old = json.loads(path.read_text()) if path.exists() else {}
-    rows, speed = old.get("rows", []), old.get("throughput", [])
-    for r in rows:  # rows from before rows recorded their machine ran on the file's machine
-        r.setdefault("machine", old.get("machine", machine()))
+    rows, speed = [], []
     note = f"--frames {args.frames} --eval-episodes {args.eval_episodes}"
-    speed_machine = old.get("throughput_machine", old.get("machine", machine()))
-
-    def store() -> str:
-        text = table(rows, speed, note, speed_machine)
-        save(args.out, {"machine": machine(), "rows": rows, "throughput": speed, "throughput_machine": speed_machine},
-             text)
-        return text
-
     if not args.throughput_only:
         for task in args.tasks:
             for seed in args.seeds:
                 for algo in args.algorithms:
-                    key = (task, algo, seed, args.label)
-                    rows = [r for r in rows
-                            if (r["task"], r["algorithm"], r["seed"], r.get("label", "defaults")) != key]
-                    rows.append(run_one(algo, task, seed, args.frames, args.eval_episodes, config=args.config,
-                                        workers=args.workers, eval_every=args.eval_every, label=args.label))
-                    rows[-1].update(command=" ".join(shlex.quote(a) for a in sys.argv[1:]), note=args.note)
-                    print(json.dumps(rows[-1]), flush=True)
-                    store()
+                    row = run_one(algo, task, seed, args.frames, args.eval_episodes, config=args.config,
+                                  workers=args.workers, eval_every=args.eval_every, label=args.label)
+                    rows.append(add_run(NAME, {**row, "note": args.note}, echo=True))
     if not args.skip_throughput:
-        speed, speed_machine = throughput(), machine()
-    print(store())
+        speed = throughput()
+        save(NAME, {"machine": machine(), "rows": [{**s, "kind": "throughput"} for s in speed]})
+    print(table(rows, speed, note, machine()))
+
 
 if __name__ == "__main__":
     main()

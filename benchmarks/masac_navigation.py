@@ -1,7 +1,7 @@
 """One MASAC run on continuous navigation ``observe_agents=True`` from its shipped preset
 (``masac-navigation-continuous-observe_agents``) with ``CONFIG`` (JSON) overriding it, under the held-out protocol;
 appends one JSON line (held-out normalized score on 2,000 episodes, wall time, periodic scores) to
-``benchmarks/results/masac_navigation.jsonl``. For the issue-12 question: does MASAC reach 0.80 in 5 minutes?
+benchmark ``masac_navigation`` of the results store. For the issue-12 question: does MASAC reach 0.80 in 5 minutes?
 
     python benchmarks/masac_navigation.py b4096-u8 masac '{"batch_size": 4096, "updates_per_batch": 8}' 0
 """

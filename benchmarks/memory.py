@@ -10,7 +10,7 @@ greedy.
     python benchmarks/memory.py                 # IQL, VDN, QMIX, MAPPO x GRU/MLP x 3 seeds
     python benchmarks/memory.py --algos qmix --seeds 0 1 2 3 4
 
-Writes benchmarks/results/memory.json and .md.
+Each run is a row of benchmark ``memory`` in the results store; the table is printed.
 """
 
 from __future__ import annotations
@@ -23,14 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from results_io import machine  # benchmarks/ is on sys.path
+from results_io import machine, save  # benchmarks/ is on sys.path
 
 import marl_trl
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from test_recurrent import MEMORY_RUNS  # noqa: E402  (the test's settings: one recipe, not a copy)
-
-RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def run(algorithm: str, agent_net: str, seed: int, heldout: int) -> dict:
@@ -67,19 +65,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--heldout", type=int, default=2000)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--note", default="the machine otherwise quiet")
-    p.add_argument("--out", type=Path, default=RESULTS)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    meta = {"machine": machine(), "threads": args.threads, "note": args.note, "heldout": args.heldout}
     rows = []
     for a in args.algos:
         for net in ("gru", "mlp"):
             for seed in args.seeds:
                 rows.append(run(a, net, seed, args.heldout))
                 print(json.dumps(rows[-1]), flush=True)
-    meta = {"machine": machine(), "threads": args.threads, "note": args.note, "heldout": args.heldout}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "memory.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    (args.out / "memory.md").write_text(markdown(meta, rows))
+                save("memory", {**meta, "rows": rows})  # each run kept as it finishes
     print(markdown(meta, rows))
 
 

@@ -13,7 +13,7 @@ wrapped env (reward parity of the two implementations).
     python benchmarks/pettingzoo_vs_ours.py                      # 31,200 frames (13 batches), seeds 0 1 2
     python benchmarks/pettingzoo_vs_ours.py --frames 24000 --seeds 1
 
-Writes benchmarks/results/pettingzoo_vs_ours.json and .md.
+Each (seed, contender) is a row of benchmark ``pettingzoo_vs_ours`` in the results store; the table is printed.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from pathlib import Path
 
 import torch
 from results_io import machine, save  # benchmarks/ is on sys.path
+from results_store import DEFAULT_KEY as KEY
 
 import marl_trl
 from marl_trl.evaluation.protocol import episode_returns
@@ -138,7 +139,9 @@ def main(argv=None) -> dict:
     res = {"machine": machine(), "torch_threads": 1, "seeds": args.seeds, "config": PPO_FAST,
            "eval_episodes": args.eval_episodes, "eval_seed": EVAL_SEED, "baselines": baselines,
            "random_on_wrapped": random_on_wrapped(args.random_episodes), "runs": all_runs}
-    save("pettingzoo_vs_ours", res, markdown(res), args.out)
+    shared = {k: v for k, v in res.items() if k != "runs"}  # one store row per (seed, contender)
+    save("pettingzoo_vs_ours", {**shared, "random": baselines["random"], "oracle": baselines["oracle"],
+                                "rows": [r[c] for r in all_runs for c in r]}, out=args.out, key=(*KEY, "contender"))
     print(markdown(res))
     return res
 

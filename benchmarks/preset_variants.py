@@ -1,6 +1,7 @@
 """One run of a shipped preset with ``CONFIG`` (JSON) overriding some of its settings, under the held-out protocol;
-appends one JSON line (held-out normalized score on 2,000 episodes, wall time, periodic scores, torch threads) to
-``benchmarks/results/preset_variants.jsonl``. How a preset's recipe is changed before the change ships: the same
+adds one row (held-out normalized score on 2,000 episodes, wall time, periodic scores, torch threads) to
+benchmark ``preset_variants`` of the results store (a run of the preset itself when every setting ``CONFIG``
+changes is the preset's own). How a preset's recipe is changed before the change ships: the same
 seed, the preset with one thing different. ``TORCH_THREADS`` (default 1) sets torch's threads.
 
     TORCH_THREADS=2 python benchmarks/preset_variants.py mappo-navigation-observe_agents mb2400 \\

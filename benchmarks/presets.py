@@ -2,7 +2,6 @@
 
     python benchmarks/presets.py --only mappo-navigation-observe_agents            # 5 seeds (0-4)
     python benchmarks/presets.py --only vdn-navigation-observe_agents --seeds 0 1 2 3 4
-    python benchmarks/presets.py --table                                          # rewrite the table from the JSON
 
 Every run is ``marl_trl.train(preset.algorithm, env=preset.env, env_kwargs=preset.env_kwargs, seed=s)`` and
 nothing else (and a ``when`` preset's fields, e.g. ``comm="commnet"``): the defaults a user gets, i.e. the preset.
@@ -11,9 +10,11 @@ seed no training or periodic evaluation uses, one per env row, with the random a
 episodes (a paired normalized score). Over seeds: mean ± std, the interquartile mean and a 95% stratified-bootstrap
 interval (:mod:`marl_trl.evaluation.stats`).
 
-Runs are appended to ``benchmarks/results/presets.json`` one at a time (an interrupted sweep keeps what finished);
-``presets.md`` is the table. Two sweeps may run side by side (``--threads 1 --out <part>`` each, then ``--table
---merge <parts>``); ``--note`` records how they ran, since the wall times depend on it.
+Each run is a row of benchmark ``presets`` in the results store, added as it finishes (an interrupted sweep keeps
+what finished; sweeps side by side share the store) and superseding the preset's earlier run of that seed; the table
+of the sweep is printed at the end. ``--note`` records how the runs ran, since the wall times depend on it. Then
+``python benchmarks/report.py --write`` renders the pages, the README table and the preset's figure in
+``marl_trl/presets.toml`` from the store.
 """
 
 from __future__ import annotations
@@ -24,13 +25,14 @@ import time
 from pathlib import Path
 
 import torch
-from results_io import RESULTS, machine, save  # benchmarks/ is on sys.path
+from results_io import add_run, machine  # benchmarks/ is on sys.path
 
 import marl_trl
 from marl_trl.evaluation.stats import aggregate
 from marl_trl.presets import PRESETS, get_preset
 
 NAME = "presets"
+POLICIES = Path(__file__).resolve().parents[1] / "runs" / "policies"  # kept out of git (runs/ is ignored)
 
 
 def run_one(preset_name: str, seed: int, policy_dir: Path | None = None) -> dict:
@@ -86,34 +88,23 @@ def main() -> None:
     ap.add_argument("--only", nargs="+", default=[], help="preset names (default: none; --all for every preset)")
     ap.add_argument("--all", action="store_true")
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
-    ap.add_argument("--table", action="store_true", help="only rewrite presets.md from presets.json")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
-    ap.add_argument("--out", default=NAME, help="results name (two sweeps side by side write separate files)")
-    ap.add_argument("--merge", nargs="+", default=[], help="results names to merge into --out (with --table)")
-    ap.add_argument("--note", default=None, help="how the sweep ran (load, processes side by side), kept in the JSON")
+    ap.add_argument("--note", default="", help="how the sweep ran (load, processes side by side), kept in each row")
     ap.add_argument("--save-policies", action="store_true",
-                    help="keep each run's greedy policy as results/policies/<preset>-seed<s>.pt")
+                    help=f"keep each run's greedy policy as {POLICIES}/<preset>-seed<s>.pt")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    path = RESULTS / f"{args.out}.json"
-    old = json.loads(path.read_text()) if path.exists() else {}
-    rows, note = old.get("rows", []), args.note if args.note is not None else old.get("note", "")
-    for name in args.merge:
-        extra = json.loads((RESULTS / f"{name}.json").read_text())["rows"]
-        keys = {(r["preset"], r["seed"]) for r in extra}
-        rows = [r for r in rows if (r["preset"], r["seed"]) not in keys] + extra
     names = [p.name for p in PRESETS] if args.all else args.only
-    for name in names if not args.table else []:
+    rows = []
+    for name in names:
         get_preset(name)
         for seed in args.seeds:
-            rows = [r for r in rows if (r["preset"], r["seed"]) != (name, seed)]
-            row = run_one(name, seed, RESULTS / "policies" if args.save_policies else None)
-            rows.append(row)
+            row = {**run_one(name, seed, POLICIES if args.save_policies else None), "note": args.note}
+            rows.append(add_run(NAME, row, preset=name))
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
-            save(args.out, {"machine": machine(), "note": note, "rows": rows}, table(rows, note))
-    save(args.out, {"machine": machine(), "note": note, "rows": rows}, table(rows, note))
-    print(table(rows, note))
+    if rows:
+        print(table(rows, args.note))
 
 
 if __name__ == "__main__":

@@ -9,7 +9,8 @@ the agents' greedy joint action, the final loss, the transformation weights ``w_
     python benchmarks/qplex_tabular.py --game qtran --seeds 10 --steps 3000
     python benchmarks/qplex_tabular.py --game qtran --no-stop-gradient
 
-Writes ``benchmarks/results/qplex_tabular.jsonl`` (one line per invocation).
+Each seed is a row of benchmark ``qplex_tabular`` in the results store (the invocation's arguments, seconds and
+seeds at the optimum beside it).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import time
 
 import torch
 from marl_trl.envs.core.matrix import resolve_payoff
-from results_io import RESULTS, append_line, machine  # benchmarks/ is on sys.path
+from results_io import machine, save  # benchmarks/ is on sys.path
 
 from marl_trl.nn.mixers import QPLEXMixer
 
@@ -72,7 +73,8 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"seed {r['seed']}: greedy {r['greedy']} payoff {r['payoff']:g} loss {r['loss']:.3f} w {r['w']} "
               f"max λ {r['lambda_max']:.3g}")
     print(f"{args.game}, stop_gradient={args.stop_gradient}: optimum {optimum:g} in {out['at_optimum']}/{args.seeds}")
-    return append_line(RESULTS / "qplex_tabular.jsonl", out)
+    save("qplex_tabular", {**{k: v for k, v in out.items() if k != "runs"}, "rows": runs})
+    return out
 
 
 if __name__ == "__main__":

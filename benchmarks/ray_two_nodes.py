@@ -4,7 +4,7 @@
 ``marl_trl.train(..., collector="ray", num_workers=2, ray_address=<head>)`` connects to that cluster instead of
 starting a local instance. Each collector worker asks for one CPU and each node has one, so Ray must place one
 worker on each node. The same call goes to a real cluster with the head's address (every node needs marl-trl
-installed, as it needs torch). Results: ``benchmarks/results/ray_two_nodes.json``.
+installed, as it needs torch). Results: one row of benchmark ``ray_two_nodes`` in the results store.
 
     python benchmarks/ray_two_nodes.py --frames 16000
 """

@@ -1,18 +1,28 @@
-"""What every benchmark shares: the machine line and writing ``<name>.json`` + ``<name>.md`` under results/."""
+"""What every benchmark shares: the machine line, and writing its rows to the results store
+(``benchmarks/results/store.jsonl``, :mod:`results_store`); ``benchmarks/report.py`` renders docs/results from it.
+
+``save(name, data)`` and ``append_line(path, row)`` keep the call shapes the benchmarks had when each wrote its own
+``<name>.json`` / ``<name>.jsonl``: the rows they are given become store rows of benchmark ``name`` (the stem of
+``path``), and each supersedes the current row that measured the same thing (:func:`store.identity`).
+"""
 
 from __future__ import annotations
 
 import datetime
 import json
+import logging
 import os
 import platform
+from collections.abc import Iterable
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import results_store as store
 import torch
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = store.RESULTS
+log = logging.getLogger(__name__)
 
 
 def cpu_capability() -> str:
@@ -25,44 +35,67 @@ def cpu_capability() -> str:
 
 def machine() -> str:
     """CPU model, core count, torch's CPU capability and the versions that matter for the timings."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
+    from marl_trl.trainer.runfolder import cpu_model
+
+    cpu = cpu_model()
     return (f"{cpu} ({cpu_capability()}), {os.cpu_count()} cores, Python {platform.python_version()}, "
             f"numpy {np.__version__}, torch {torch.__version__}")
 
 
-def save(name: str, data: dict, md: str | None = None, out: Path = RESULTS) -> Path:
-    """Write ``out/name.json`` (and ``out/name.md`` when ``md`` is given); returns the JSON path."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / f"{name}.json"
-    path.write_text(json.dumps(data, indent=2))
+def save(name: str, data: dict, md: str | None = None, out: Path = RESULTS, *, benchmark: str | None = None,
+         key: Iterable[str] = store.DEFAULT_KEY, preset: str | None = None) -> Path:
+    """Add the table ``data`` to the store in ``out``: each of ``data["rows"]`` (or ``data`` itself, when it has
+    no rows) becomes a row of ``benchmark`` (default ``name``; another ``name`` is kept as ``extra["table"]``), with
+    the table's other fields (machine, note, ...) beside it; ``data["summary"]`` is left out (the report derives
+    it from the rows). A table saved again after every run adds only its new rows. ``md`` is not written: the
+    benchmark's page is rendered from the store. Returns the store's path."""
+    benchmark = benchmark or name
+    rows = data.get("rows")
+    if not (isinstance(rows, list) and all(isinstance(r, dict) for r in rows)):
+        rows, shared = [{k: v for k, v in data.items() if k != "summary"}], {}
+    else:
+        shared = {k: v for k, v in data.items() if k not in ("rows", "summary")}
+    table = {} if name == benchmark else {"table": name}
+    path = Path(out) / store.STORE.name
+    added = store.add([store.make_row(benchmark, {**r, **table}, shared, preset=preset) for r in rows], path, key)
     if md is not None:
-        (out / f"{name}.md").write_text(md)
+        log.debug("%s: the markdown table is rendered by benchmarks/report.py, not saved", name)
+    log.info("%s: %d new row(s) in %s", benchmark, len(added), path)
     return path
 
 
-def append_line(path: Path, row: dict, echo: bool = False) -> dict:
-    """Append ``row`` as one JSON line to ``path`` (a sweep interrupted keeps what finished); print it too with
-    ``echo``. The line also records the day and :func:`cpu_capability` (unless ``row`` has them), the two things a
-    wall time or a continuous-action score depends on beside the code. Returns the row written."""
-    row = {**row, "date": row.get("date", datetime.date.today().isoformat()),
-           "cpu_capability": row.get("cpu_capability", cpu_capability())}
-    line = json.dumps(row)
+def add_run(benchmark: str, row: dict, *, preset: str | None = None, key: Iterable[str] = store.DEFAULT_KEY,
+            out: Path = RESULTS, echo: bool = False) -> dict:
+    """Add one run ``row`` of ``benchmark`` to the store in ``out`` (a sweep interrupted keeps what finished);
+    ``preset``: the shipped preset the run measured (:func:`results_store.measures_preset`); ``echo`` prints the
+    row too. Returns ``row``."""
     if echo:
-        print(line, flush=True)
-    with Path(path).open("a") as f:
-        f.write(line + "\n")
+        print(json.dumps(row, default=str), flush=True)
+    store.add([store.make_row(benchmark, row, preset=preset)], Path(out) / store.STORE.name, key)
     return row
 
 
-def load_rows(names: list[str], out: Path = RESULTS) -> list[dict]:
-    """The ``"rows"`` of ``out/<name>.json`` for every name, in order (to merge runs split over processes)."""
-    return [row for name in names for row in json.loads((Path(out) / f"{name}.json").read_text())["rows"]]
+def append_line(path: Path, row: dict, echo: bool = False, *, key: Iterable[str] = store.DEFAULT_KEY,
+                preset: str | None = None) -> dict:
+    """:func:`add_run` for benchmark ``Path(path).stem``, into the store beside ``path`` (the call the benchmarks
+    made when each appended to its own ``<name>.jsonl``). Returns ``row`` with the day and :func:`cpu_capability`
+    added (unless it has them), as that call did; the store row records the time and the rest of
+    :func:`results_store.context`."""
+    path = Path(path)
+    add_run(path.stem, row, preset=preset, key=key, out=path.parent, echo=False)
+    row = {**row, "date": row.get("date", datetime.date.today().isoformat()),
+           "cpu_capability": row.get("cpu_capability", cpu_capability())}
+    if echo:
+        print(json.dumps(row, default=str), flush=True)
+    return row
+
+
+def load(benchmark: str, out: Path = RESULTS, superseded: bool = False) -> list[dict]:
+    """The current store rows of ``benchmark`` (with ``superseded`` the others too, in the order they were added),
+    each flattened: its ``extra`` fields beside the schema's."""
+    rows = [r for r in store.read(Path(out) / store.STORE.name) if r["benchmark"] == benchmark
+            and (superseded or r["current"])]
+    return [{**r["extra"], **{k: v for k, v in r.items() if k != "extra"}} for r in rows]
 
 
 @contextmanager

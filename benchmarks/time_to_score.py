@@ -5,8 +5,8 @@ A run evaluates its greedy policy every ``--eval-every`` frames on ``--eval-epis
 (random and oracle baselines on those same episodes) and stops at the first evaluation at or above the threshold, or
 when its wall time passes the cap; seconds include those evaluations. The value family runs the ``value_navigation``
 recipe of ``marl_trl/presets.toml`` (``--recipe`` picks another), MAPPO/IPPO their shipped preset. Every finished run
-appends one JSON line to ``benchmarks/results/time_to_score.jsonl``; ``--table`` rewrites ``time_to_score.md`` from
-all lines.
+is a row of benchmark ``time_to_score`` in the results store; the table of the stored runs is printed at the end
+(``--table``: only that).
 
     python benchmarks/time_to_score.py qmix vdn --seeds 0 --threads 1
     python benchmarks/time_to_score.py --table
@@ -20,7 +20,7 @@ import statistics
 import time
 
 import torch
-from results_io import RESULTS, append_line, machine
+from results_io import RESULTS, append_line, load, machine
 
 import marl_trl
 from marl_trl.algorithms import config_fields
@@ -68,13 +68,14 @@ def run(algorithm: str, seed: int, threshold: float, cap_s: float, eval_every: i
 
 
 def table(threshold: float) -> str:
-    rows = [json.loads(line) for line in OUT.read_text().splitlines() if line.strip()]
-    rows = [r for r in rows if r["threshold"] == threshold]
+    rows = [r for r in load(OUT.stem) if r["threshold"] == threshold]
+    if not rows:
+        return f"no stored time_to_score runs at threshold {threshold}\n"
     lines = [f"Frames and seconds to first reach normalized {threshold} on navigation observe_agents=True "
              f"(`python benchmarks/time_to_score.py`; a greedy evaluation every {rows[0]['eval_every']:,} frames on "
              f"{rows[0]['eval_episodes']} episodes of the eval seed, seconds include evaluations; cap "
-             f"{rows[0]['cap_s']:.0f} s per run). {rows[0]['machine']}; "
-             f"threads per run: {sorted({r['threads'] for r in rows})}.", "",
+             f"{rows[0]['cap_s']:.0f} s per run). {rows[0].get('machine') or rows[0]['cpu']}; "
+             f"threads per run: {sorted({r['torch_threads'] for r in rows})}.", "",
              "| algorithm | recipe | seeds | reached | frames to score (median) | seconds to score (median) | "
              "best score in the cap (median) | frames seen in the cap (median) |", "|---|---|---|---|---|---|---|---|"]
     for algorithm, recipe in dict.fromkeys((r["algorithm"], r["recipe"]) for r in rows):
@@ -98,15 +99,14 @@ def main() -> None:
     p.add_argument("--recipe", default="value_navigation")
     p.add_argument("--total-frames", type=int, default=3_000_000, help="upper bound; the cap usually ends a run")
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--table", action="store_true", help="only rewrite time_to_score.md from the JSON lines")
+    p.add_argument("--table", action="store_true", help="only print the table of the stored runs")
     args = p.parse_args()
     for algorithm in args.algorithms:
         for seed in args.seeds:
             r = run(algorithm, seed, args.threshold, args.cap_s, args.eval_every, args.eval_episodes, args.recipe,
                     args.total_frames, args.threads)
             print(json.dumps({k: v for k, v in r.items() if k not in ("curve", "machine")}), flush=True)
-    if OUT.exists():
-        (RESULTS / "time_to_score.md").write_text(table(args.threshold))
+    print(table(args.threshold))
 
 
 if __name__ == "__main__":

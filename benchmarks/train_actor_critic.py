@@ -6,16 +6,16 @@ frequencies, mean ± std over seeds, wall time, learning curves.
     python benchmarks/train_actor_critic.py --quick          # one seed, small budgets (a smoke run, ~5 minutes in all)
     python benchmarks/train_actor_critic.py --only nav-mappo tag-mappo-vs-random --seeds 0 1
 
-Each run is ``marl_trl.train(...)`` with the algorithm, env, budget and overrides in :data:`RUNS`. Results go to
-``benchmarks/results/actor_critic.json`` / ``.md`` (``actor_critic_quick.*`` with ``--quick``), curves to
-``benchmarks/results/actor_critic_curves/<run>-seed<k>.png`` (the trainer's eval curve; for several groups also every
-group's training return).
+Each run is ``marl_trl.train(...)`` with the algorithm, env, budget and overrides in :data:`RUNS`, and a row of
+benchmark ``actor_critic`` in the results store (sweep ``actor_critic_quick`` with ``--quick``; its eval curve in the
+row); the sweep's table is printed at the end; the curve pictures go to
+``runs/curves/actor_critic/<run>-seed<k>.png`` (the trainer's eval curve; for several groups also every group's
+training return; ``runs/`` stays out of git).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import statistics
 import tempfile
@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 import torch
-from results_io import load_rows, save  # benchmarks/ is on sys.path
+from results_io import save  # benchmarks/ is on sys.path
 from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -33,8 +33,7 @@ from marl_trl.evaluation.protocol import episode_returns
 from marl_trl.presets import RECIPES
 from marl_trl.selfplay.payoff import CATCH_REWARD  # simple_tag: +10 per adversary/prey contact per step
 
-RESULTS = Path(__file__).resolve().parent / "results"
-CURVES = RESULTS / "actor_critic_curves"
+CURVES = Path(__file__).resolve().parents[1] / "runs" / "curves" / "actor_critic"
 
 #: the measured recipes (marl_trl/presets.py says what each setting bought)
 PPO_FAST, DDPG_FAST, SAC_FAST = RECIPES["ppo_fast"], RECIPES["ddpg_fast"], RECIPES["sac_fast"]
@@ -228,22 +227,11 @@ def main(argv=None) -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--only", nargs="+", default=list(RUNS), choices=list(RUNS))
     parser.add_argument("--quick", action="store_true", help="one seed, the small budget of every run")
-    parser.add_argument("--out", default=None, help="results name (default actor_critic, actor_critic_quick)")
-    parser.add_argument("--merge", nargs="+", default=None, metavar="NAME",
-                        help="combine results/NAME.json files (runs split over processes) into --out")
+    parser.add_argument("--out", default=None, help="sweep name (default actor_critic, actor_critic_quick)")
     args = parser.parse_args(argv)
-    if args.merge:
-        rows = load_rows(args.merge)
-        md = markdown(summarize(rows), "python benchmarks/train_actor_critic.py --only <runs> --seeds <seeds> --out "
-                                       "<part> (two processes side by side on the 2 cores), then --merge <parts>")
-        save(args.out or "actor_critic", {"rows": rows, "summary": summarize(rows)}, md)
-        print(md)
-        return
     torch.set_num_threads(1)
     seeds = args.seeds[:1] if args.quick else args.seeds
     out = args.out or ("actor_critic_quick" if args.quick else "actor_critic")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"{out}.json"
     rows = []
     for key in args.only:
         for seed in seeds:
@@ -254,11 +242,9 @@ def main(argv=None) -> None:
                   f"{'n/a' if score is None else f'{score:.3f}'}  {row['frames']:,} frames in {row['wall_s']:.0f}s"
                   + (f"  {row['tag']}" if "tag" in row else "") + (f"  {row['actions']}" if "actions" in row else ""),
                   flush=True)
-            path.write_text(json.dumps({"rows": rows, "summary": summarize(rows)}, indent=2))
+            save(out, {"rows": rows}, benchmark="actor_critic")  # the store keeps each run as it finishes
     command = ("python benchmarks/train_actor_critic.py " + " ".join(argv or [])).strip()
-    md = markdown(summarize(rows), command)
-    (RESULTS / f"{out}.md").write_text(md)
-    print(md)
+    print(markdown(summarize(rows), command))
 
 
 if __name__ == "__main__":

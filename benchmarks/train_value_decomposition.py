@@ -5,14 +5,14 @@ simple_spread: normalized score / return, mean ± std over seeds, wall time, lea
     python benchmarks/train_value_decomposition.py --quick              # one seed, small budget (smoke)
     python benchmarks/train_value_decomposition.py --only qmix:navigation
 
-Each run is `marl_trl.train(...)` with the budget and overrides in RUNS (the same as the README's command lines);
-results go to benchmarks/results/value_decomposition.json/.md, curves to benchmarks/results/curves/<run>.png.
+Each run is `marl_trl.train(...)` with the budget and overrides in RUNS; each is a row of benchmark
+``value_decomposition`` in the results store (its eval curve in the row), the sweep's table is printed at the end,
+the curve pictures go to runs/curves/value_decomposition/<run>.png (runs/ stays out of git).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import statistics
 import tempfile
@@ -20,12 +20,12 @@ import time
 from pathlib import Path
 
 import torch
-from results_io import load_rows, save  # benchmarks/ is on sys.path
+from results_io import save  # benchmarks/ is on sys.path
 
 import marl_trl
 from marl_trl.presets import RECIPES
 
-RESULTS = Path(__file__).resolve().parent / "results"
+CURVES = Path(__file__).resolve().parents[1] / "runs" / "curves" / "value_decomposition"
 
 #: budget and overrides of every value-based run (frames chosen so a run stays under 5 minutes on 2 cores).
 #: the navigation recipe of marl_trl/presets.py (what each setting bought is written there)
@@ -54,12 +54,11 @@ def run_one(key: str, seed: int, quick: bool) -> dict:
     result = marl_trl.train(algorithm, env=env_name, seed=seed, env_kwargs=env_kwargs, log_dir=log_dir,
                             progress=False, **budget)
     wall = time.perf_counter() - start
-    curves = RESULTS / "curves"
-    curves.mkdir(parents=True, exist_ok=True)
-    shutil.copy(log_dir / "learning_curve.png", curves / f"{key.replace(':', '-').replace('+', '-')}-seed{seed}.png")
+    CURVES.mkdir(parents=True, exist_ok=True)
+    shutil.copy(log_dir / "learning_curve.png", CURVES / f"{key.replace(':', '-').replace('+', '-')}-seed{seed}.png")
     shutil.rmtree(log_dir, ignore_errors=True)
-    collect = [h["collect_fps"] for h in result.history]
-    loop = [h["fps"] for h in result.history]
+    collect = [h["perf/collect_fps"] for h in result.history]
+    loop = [h["perf/fps"] for h in result.history]
     return {"run": key, "seed": seed, "algorithm": algorithm, "env": env_name, "env_kwargs": env_kwargs,
             "frames": result.history[-1]["frames"], "wall_s": wall, "eval_return": result.eval_return,
             "eval_std": result.eval_std, "normalized_score": result.normalized_score,
@@ -135,29 +134,20 @@ def main(argv=None) -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--only", nargs="+", default=list(RUNS), choices=list(RUNS))
     parser.add_argument("--quick", action="store_true", help="one seed, 20 iterations per run")
-    parser.add_argument("--out", default="value_decomposition")
+    parser.add_argument("--out", default="value_decomposition", help="sweep name")
     parser.add_argument("--profile", action="store_true", help="only measure the env's share of a training run")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (2: one run alone on the machine)")
-    parser.add_argument("--merge", nargs="+", default=None, metavar="NAME",
-                        help="combine results/NAME.json files (runs split over processes) into --out")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    if args.merge:
-        rows = load_rows(args.merge)
-        md = markdown(summarize(rows), "python benchmarks/train_value_decomposition.py --only <half> --out <part> "
-                                      "(two halves run side by side on the 2 cores), then --merge")
-        save(args.out, {"rows": rows, "summary": summarize(rows)}, md)
-        print(md)
-        return
     if args.profile:
         prof = [profile_share(key) for key in args.only]
         for p in prof:
             print(f"{p['run']}: {p['env_share']:.1%} of {p['wall_s']:.1f} s in the env ({p['frames']:,} frames)")
-        (RESULTS / "value_decomposition_profile.json").write_text(json.dumps(prof, indent=2))
+        save("value_decomposition_profile", {"rows": [{**p, "kind": "profile"} for p in prof]},
+             benchmark="value_decomposition")
         return
     seeds = args.seeds[:1] if args.quick else args.seeds
     rows = []
-    path = RESULTS / f"{args.out}.json"
     for key in args.only:
         for seed in seeds:
             row = run_one(key, seed, args.quick)
@@ -165,12 +155,9 @@ def main(argv=None) -> None:
             print(f"{key:34s} seed {seed}: return {row['eval_return']:8.2f}  score "
                   f"{row['normalized_score'] if row['normalized_score'] is None else round(row['normalized_score'], 3)}"
                   f"  wall {row['wall_s']:.0f}s", flush=True)
-            RESULTS.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps({"rows": rows, "summary": summarize(rows)}, indent=2))
+            save(args.out, {"rows": rows}, benchmark="value_decomposition")  # each run kept as it finishes
     command = "python benchmarks/train_value_decomposition.py " + " ".join(argv or [])
-    md = markdown(summarize(rows), command.strip(), args.threads)
-    (RESULTS / f"{args.out}.md").write_text(md)
-    print(md)
+    print(markdown(summarize(rows), command.strip(), args.threads))
 
 
 if __name__ == "__main__":

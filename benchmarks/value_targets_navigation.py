@@ -3,9 +3,8 @@
 
 The base recipe is the ``value_navigation`` one of ``marl_trl/presets.toml`` (64 envs, gamma 0.97, lr 1e-3, batch 512,
 128x128 agents) with 1,600 frames per batch (64 whole 25-step episodes, so GRU sequences are whole episodes) and
-200,000 frames; ``CONFIG`` (JSON) overrides it. Appends one JSON line to
-``benchmarks/results/value_targets_navigation.jsonl`` (held-out normalized score on 2,000 episodes, return, wall time,
-the periodic evaluations' scores).
+200,000 frames; ``CONFIG`` (JSON) overrides it. Adds one row of benchmark ``value_targets_navigation`` to the
+results store (held-out normalized score on 2,000 episodes, return, wall time, the periodic evaluations' scores).
 
     python benchmarks/value_targets_navigation.py qmix-gru-lambda-dq qmix '{"agent_net": "gru", "td_lambda": 0.6,
         "double_q": true}' 0
@@ -20,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+import results_store
 import torch
 from results_io import append_line  # benchmarks/ is on sys.path
 
@@ -34,8 +34,9 @@ def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, bas
          out_path: Path = OUT, env: str = "navigation", env_kwargs: dict | None = None,
          preset: str | None = None) -> dict:
     """Train ``algorithm`` on ``env`` (``env_kwargs``; navigation's default ``observe_agents=True``) from ``preset``
-    (default none) and ``base`` updated by the JSON ``config``, on seed ``seed``; append the result line to
-    ``out_path``."""
+    (default none) and ``base`` updated by the JSON ``config``, on seed ``seed``; add the result row to the store
+    beside ``out_path`` (as benchmark ``out_path``'s stem). The row is a run of ``preset`` when the settings put
+    over it are the preset's own (:func:`results_store.measures_preset`)."""
     torch.set_num_threads(int(os.environ.get("TORCH_THREADS", "1")))  # 1 unless asked
     overrides = json.loads(config)
     t = time.time()
@@ -43,12 +44,15 @@ def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, bas
         env_kwargs = {"observe_agents": True} if env == "navigation" else {}
     r = marl_trl.train(algorithm, env=env, env_kwargs=env_kwargs, seed=int(seed), progress=False, logger=None,
                        preset=preset, **{**base, **overrides})
+    frames = r.history[-1]["frames"] if r.history else None
     out = {"label": label, "algo": algorithm, "preset": preset, "env": env, "env_kwargs": env_kwargs, "kw": overrides,
-           "seed": int(seed), "threads": torch.get_num_threads(), "score": r.normalized_score,
+           "seed": int(seed), "frames": frames, "threads": torch.get_num_threads(), "score": r.normalized_score,
            "return": r.eval_return, "wall_s": time.time() - t, "selected_frames": r.selected_frames,
            "last_logs": {k: round(v, 4) for k, v in r.history[-1].items() if isinstance(v, float)},
-           "curve": [round(h["eval/normalized_score"], 3) for h in r.history if "eval/normalized_score" in h]}
-    return append_line(out_path, out, echo=True)
+           "curve": [round(h["eval/normalized_score"], 3) for h in r.history if "eval/normalized_score" in h],
+           **{f"heldout_{k}": v for k, v in (r.heldout or {}).items() if k in ("random", "oracle")}}
+    measured = preset if results_store.measures_preset(preset, {**base, **overrides}, frames) else None
+    return append_line(out_path, out, echo=True, preset=measured)
 
 
 if __name__ == "__main__":

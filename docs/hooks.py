@@ -42,9 +42,10 @@ def rst_to_markdown(text: str) -> str:
 
 
 def algorithm_page(name: str) -> str:
+    from marl_trl.envs import make_env
+
     from marl_trl.algorithms import build, get_spec, list_algorithms
     from marl_trl.algorithms.describe import config_table
-    from marl_trl.envs import make_env
     from marl_trl.presets import list_presets
 
     if name not in list_algorithms():
@@ -55,9 +56,10 @@ def algorithm_page(name: str) -> str:
                                                         spec.action_spaces else {}))
     parts = build(name, env, hidden_sizes=(8,))
     presets = list_presets(name)
-    rows = "\n".join(f"| `{r['field']}` | `{r['type']}` | `{r['default']!r}` | {r['doc']} |" for r in config_table(name))
-    preset_rows = "\n".join(f"| `{p['name']}` | `{p['env']}` | `{p['env_kwargs'] or {}}` | `{p['result'].get('command', '')}` |"
-                            for p in presets) or "| — | | | |"
+    rows = "\n".join(f"| `{r['field']}` | `{r['type']}` | `{r['default']!r}` | {r['doc']} |"
+                     for r in config_table(name))
+    preset_rows = "\n".join(f"| `{p['name']}` | `{p['env']}` | `{p['env_kwargs'] or {}}` | "
+                            f"`{p['result'].get('command', '')}` |" for p in presets) or "| — | | | |"
     return f"""# `{name}`
 
 {spec.description}. Actions: {", ".join(sorted(spec.action_spaces))}; {"several groups" if spec.multi_group else
@@ -128,8 +130,9 @@ def env_page(name: str) -> str:
 
 
 def _list(kind: str) -> str:
-    from marl_trl.algorithms import get_spec, list_algorithms
     from marl_trl.envs import list_envs
+
+    from marl_trl.algorithms import get_spec, list_algorithms
 
     if kind == "algorithm-list":
         return "\n".join(f"- [`{n}`]({n}.md) — {get_spec(n).description}" for n in list_algorithms())

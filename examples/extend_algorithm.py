@@ -43,7 +43,8 @@ class SumPlusStateValue(nn.Module):
 def build_vdns(env, cfg: VDNSConfig):
     group = only_group(env)
     state_dim = env.full_observation_spec_unbatched["state"].shape[-1]
-    return build_mixed(env, cfg, SumPlusStateValue(state_dim, cfg.bias_hidden), [(group, "chosen_action_value"), "state"])
+    mixer = SumPlusStateValue(state_dim, cfg.bias_hidden)
+    return build_mixed(env, cfg, mixer, [(group, "chosen_action_value"), "state"])
 
 
 if "vdns" not in marl_trl.list_algorithms():

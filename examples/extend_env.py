@@ -9,11 +9,11 @@ reward is 1 on the step they stand on the same cell (the episode then ends), els
 from __future__ import annotations
 
 import numpy as np
+from marl_trl.envs import REGISTRY, BatchedCore, GroupInfo
+from marl_trl.envs.core.base import check_positive_int
 
 import marl_trl
 from marl_trl.algorithms import make_fixed_policy
-from marl_trl.envs import REGISTRY, BatchedCore, GroupInfo
-from marl_trl.envs.core.base import check_positive_int
 
 
 class Meet(BatchedCore):

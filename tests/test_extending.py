@@ -16,8 +16,9 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 @pytest.fixture(autouse=True)
 def _registries_restored():
     """What an example registers (an env, an algorithm) is gone after its test: other tests list the registries."""
-    from marl_trl.algorithms import ALGORITHMS
     from marl_trl.envs import REGISTRY
+
+    from marl_trl.algorithms import ALGORITHMS
 
     envs, algorithms = dict(REGISTRY), dict(ALGORITHMS)
     yield

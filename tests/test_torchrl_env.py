@@ -190,9 +190,9 @@ def test_envs_package_imports_without_torch():
     import subprocess
     import sys
 
-    code = ("import sys; sys.modules['torch'] = None; from marl_trl import envs; c = envs.make_core('simple_spread', 4);"
-            " c.step({'agents': c.rng.integers(0, 5, (4, 3))}); print('ok', sorted(m for m in sys.modules if m.startswith"
-            "('marl_trl')))")
+    code = ("import sys; sys.modules['torch'] = None; from marl_trl import envs; "
+            "c = envs.make_core('simple_spread', 4); c.step({'agents': c.rng.integers(0, 5, (4, 3))}); "
+            "print('ok', sorted(m for m in sys.modules if m.startswith('marl_trl')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
     assert out.stdout.startswith("ok"), out.stderr  # numpy only: neither torch nor the rest of marl_trl
     assert all(m == "marl_trl" or m.startswith("marl_trl.envs") for m in eval(out.stdout[3:])), out.stdout

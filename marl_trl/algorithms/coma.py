@@ -72,7 +72,7 @@ class COMAConfig(RecurrentFields, ConfigBase):
     normalize_advantage: bool = False  # standardise the advantages of each minibatch (mean 0, std 1) for the actor
     # the critic's input beside the others' actions: "state" = the state only (the joint observations where the env
     # has none); "agent_specific" = the state and the agent's own observation (COMA's critic; on navigation
-    # observe_agents it scored 0.316 against the state-only 0.377, seed 0: benchmarks/results/coma_navigation.jsonl)
+    # observe_agents it scored 0.316 against the state-only 0.377, seed 0: docs/results/coma_navigation.md)
     critic_input: str = "state"
     # the value of the taken joint action in the advantage A_a = V_taken − Σ_u' π_a(u') Q(s, (u_−a, u')):
     # "q" = the critic's Q(s, u) (the paper); "td_lambda" = the TD(λ) return the critic regresses on (sampled

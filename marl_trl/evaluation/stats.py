@@ -51,7 +51,10 @@ def stratified_bootstrap_ci(scores, statistic: Callable[[np.ndarray], float] = i
     runs, tasks = x.shape
     idx = rng.integers(0, runs, size=(reps, runs, tasks))  # each task's runs drawn again, separately
     samples = np.take_along_axis(np.broadcast_to(x, (reps, runs, tasks)), idx, axis=1)
-    stats = np.array([statistic(s) for s in samples])
+    if statistic is iqm:  # one vectorised trim over the resamples: the same numbers as iqm on each, far faster
+        stats = trim_mean(samples.reshape(reps, -1), 0.25, axis=1)
+    else:
+        stats = np.array([statistic(s) for s in samples])
     tail = 100 * (1 - confidence) / 2
     return float(np.percentile(stats, tail)), float(np.percentile(stats, 100 - tail))
 

@@ -12,7 +12,7 @@
 The update is residual and its weights ``H_k``, ``C_k`` start at zero, so an untrained communicating agent computes
 exactly what the same network without messages would, and the messages' weight grows only as far as it helps. (The
 papers' plain update, ``h_j <- act(H h_j + C c_j)``, learned slower than no messages at all on navigation:
-``benchmarks/results/communication.md``.)
+``docs/results/communication.md``.)
 - :class:`CommAgentNet`: a per-agent encoder (observation plus one-hot id), ``rounds`` of one of the two, a
   per-agent head. It is what ``comm="commnet" | "tarmac"`` gives the MAPPO/IPPO actors and the value family's
   Q-networks (:mod:`marl_trl.algorithms`); a TorchRL user wraps it in a ``TensorDictModule`` like any other net.

@@ -29,8 +29,8 @@ import torch
 
 from ..checkpoint import config_dict
 
-__all__ = ["CONFIG_FILE", "FORMAT", "RESULT_FILE", "default_run_dir", "environment_record", "plain", "read_run_config",
-           "run_dir_name", "write_json", "write_run_config"]
+__all__ = ["CONFIG_FILE", "FORMAT", "RESULT_FILE", "cpu_model", "default_run_dir", "environment_record", "plain",
+           "read_run_config", "run_dir_name", "write_json", "write_run_config"]
 
 CONFIG_FILE, RESULT_FILE = "config.json", "result.json"
 #: the tag of a run's ``config.json``
@@ -84,6 +84,17 @@ def _git_commit() -> str | None:
     return commit.stdout.strip() + ("+dirty" if dirty else "")
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what ``platform`` says."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return cpu
+
+
 def environment_record() -> dict:
     """Versions, CPU, torch threads and the git commit: what a figure needs to be reproduced."""
     from importlib.metadata import PackageNotFoundError, version
@@ -97,16 +108,10 @@ def environment_record() -> dict:
     except PackageNotFoundError:  # running from a source tree that was not installed
         marl_trl_version = None
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
     return {"versions": {"marl_trl": marl_trl_version, "python": platform.python_version(), "torch": torch.__version__,
                          "torchrl": torchrl.__version__, "tensordict": tensordict.__version__,
                          "numpy": numpy.__version__},
-            "cpu": cpu, "cpu_capability": torch.backends.cpu.get_cpu_capability(), "cores": os.cpu_count(),
+            "cpu": cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability(), "cores": os.cpu_count(),
             "torch_threads": torch.get_num_threads(), "commit": _git_commit(),
             "date": datetime.datetime.now().isoformat(timespec="seconds")}
 

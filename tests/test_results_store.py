@@ -1,0 +1,160 @@
+"""The results store (``benchmarks/results/store.jsonl``) and the report rendered from it (``benchmarks/report.py``):
+every row has the schema, every shipped preset has current rows, the generated pages, figure and presets.toml figures
+agree with the store, and the check catches a tampered copy."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import report  # noqa: E402
+import results_io  # noqa: E402
+import results_store  # noqa: E402
+
+from marl_trl.presets import PRESETS  # noqa: E402
+
+ROWS = results_store.read()
+
+
+@pytest.fixture
+def copies(tmp_path):
+    """The store, the docs/results pages and presets.toml copied to ``tmp_path``: what a check may tamper with."""
+    shutil.copy(results_store.STORE, tmp_path / "store.jsonl")
+    shutil.copytree(report.DOCS, tmp_path / "docs")
+    shutil.copy(report.PRESETS_TOML, tmp_path / "presets.toml")
+    return {"store_path": tmp_path / "store.jsonl", "docs": tmp_path / "docs", "readme": None,
+            "presets_toml": tmp_path / "presets.toml"}
+
+
+def test_every_store_row_has_the_schema():
+    assert len(ROWS) > 900
+    problems = [(i, results_store.validate(r)) for i, r in enumerate(ROWS) if results_store.validate(r)]
+    assert not problems, problems[:5]
+    assert all(list(r) == list(results_store.FIELDS) for r in ROWS)  # one field order: diffs stay readable
+    names = {p.name for p in PRESETS}
+    assert {r["preset"] for r in ROWS} - {None} <= names  # a row's preset is a shipped one
+
+
+@pytest.mark.parametrize("preset", PRESETS, ids=lambda p: p.name)
+def test_every_shipped_preset_has_current_rows_one_per_seed(preset):
+    rows = [r for r in ROWS if r["preset"] == preset.name and r["current"]]
+    seeds = [r["seed"] for r in rows]
+    assert len(rows) >= 3 and len(set(seeds)) == len(seeds), seeds
+    assert all(r["score"] is not None and r["wall_s"] and r["command"] for r in rows)
+    assert all(r["algorithm"] == preset.algorithm for r in rows)
+
+
+def test_report_check_passes_the_pages_figure_and_presets_toml_agree_with_the_store():
+    assert report.check(readme=None) == []
+
+
+def test_presets_toml_figures_carry_the_stores_iqm_interval_and_seeds():
+    for e in report.preset_stats(ROWS):
+        s = e["stats"]
+        figure = e["preset"].result["figure"]
+        assert figure.startswith(f"normalized IQM {s['iqm']:.3f} [95% CI {s['ci_low']:.3f}, {s['ci_high']:.3f}] "
+                                 f"over {len(e['seeds'])} seeds"), figure
+    table = report.readme_table(ROWS)
+    assert sum(line.startswith("| ") for line in table.splitlines()) == len(PRESETS) + 1  # the header, one per preset
+    assert "| mappo-navigation-observe_agents | mappo | navigation (observe_agents=True) | **0.908** [0.893, 0.915] |" \
+        in table
+
+
+@pytest.mark.parametrize("tamper", ["figure", "seed count", "page", "store", "figure png", "stray page"])
+def test_the_check_fails_on_a_tampered_copy(copies, tamper):
+    assert report.check(**copies) == []
+    if tamper in ("figure", "seed count"):
+        text = copies["presets_toml"].read_text()
+        old, new = ("IQM 0.908 [95% CI 0.893", "IQM 0.909 [95% CI 0.893") if tamper == "figure" else (
+            "0.893, 0.915] over 5 seeds", "0.893, 0.915] over 4 seeds")
+        copies["presets_toml"].write_text(text.replace(old, new, 1))
+        expected = "presets.toml"
+    elif tamper == "page":
+        page = copies["docs"] / "presets.md"
+        page.write_text(page.read_text().replace("| 0.9128 |", "| 0.9129 |", 1))
+        expected = "presets.md"
+    elif tamper == "store":  # a score changed in the store: the pages, figure and presets.toml no longer agree
+        rows = results_store.read(copies["store_path"])
+        row = next(r for r in rows if r["preset"] == "mappo-navigation" and r["current"])
+        row["score"] += 0.01
+        results_store.write(rows, copies["store_path"])
+        expected = "index.md"
+    elif tamper == "figure png":
+        shutil.copy(copies["docs"] / "figures" / "communication_attention.png", copies["docs"] / report.FIGURE)
+        expected = "preset_scores.png"
+    else:
+        (copies["docs"] / "old_benchmark.md").write_text("# a page no store row renders\n")
+        expected = "old_benchmark.md"
+    problems = report.check(**copies)
+    assert problems and any(expected in p for p in problems), problems
+
+
+def test_write_regenerates_what_the_check_compares(copies):
+    (copies["docs"] / "index.md").unlink()
+    text = copies["presets_toml"].read_text()
+    copies["presets_toml"].write_text(text.replace("IQM 0.908 [95% CI 0.893, 0.915]", "IQM 0.5 [95% CI 0.1, 0.9]"))
+    done = report.write(**copies)
+    assert any("index.md" in d for d in done) and any("presets.toml" in d for d in done)
+    assert report.check(**copies) == [] and copies["presets_toml"].read_text() == text
+
+
+def test_readme_block_is_replaced_between_the_markers_only(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\nbefore\n{report.MARKERS[0]}\nstale\n{report.MARKERS[1]}\nafter\n")
+    messages: list[str] = []
+    assert report.check_readme(readme, ROWS, messages) and not messages
+    report.write(results_store.STORE, tmp_path / "docs", readme, Path(shutil.copy(report.PRESETS_TOML, tmp_path)))
+    text = readme.read_text()
+    assert text.startswith("# title\n\nbefore\n") and text.endswith(f"{report.MARKERS[1]}\nafter\n")
+    assert report.readme_table(ROWS) in text and report.check_readme(readme, ROWS) == []
+    readme.write_text("# no markers\n")
+    assert report.check_readme(readme, ROWS, messages) == [] and "markers" in messages[0]
+
+
+def test_the_readme_results_block_agrees_with_the_store():
+    text = report.README.read_text()
+    if report.readme_text(text, ROWS) is None:
+        pytest.skip(f"README.md has no {report.MARKERS[0]} / {report.MARKERS[1]} markers yet")
+    assert report.check_readme(report.README, ROWS) == [], "run python benchmarks/report.py --write"
+
+
+def test_writers_add_schema_rows_that_supersede_the_same_measurement(tmp_path):
+    path = tmp_path / "store.jsonl"
+    results_io.save("demo", {"machine": results_io.machine(), "note": "n", "rows": [{"label": "a", "seed": 0,
+                                                                                     "score": 0.5}]}, out=tmp_path)
+    results_io.save("demo", {"rows": [{"label": "a", "seed": 0, "score": 0.5}, {"label": "b", "seed": 0}]},
+                    out=tmp_path)  # a table saved again after its next run: only the new row is added
+    assert [r["extra"]["label"] for r in results_store.read(path)] == ["a", "b"]
+    results_io.append_line(tmp_path / "demo.jsonl", {"label": "a", "seed": 0, "score": 0.6, "threads": 2})
+    rows = results_store.read(path)
+    assert [(r["extra"]["label"], r["score"], r["current"]) for r in rows] == [("a", 0.5, False), ("b", None, True),
+                                                                              ("a", 0.6, True)]
+    assert all(results_store.validate(r) == [] for r in rows)
+    last = rows[-1]
+    assert last["torch_threads"] == 2 and last["cpu"] and last["versions"]["torch"] and last["date"]
+    assert last["command"].startswith("python ") and last["cpu_capability"]
+    # a preset's run supersedes that preset's earlier run of the seed, whatever benchmark measured it
+    name = PRESETS[0].name
+    results_io.add_run("presets", {"preset": name, "seed": 0, "score": 0.1}, preset=name, out=tmp_path)
+    results_io.add_run("preset_variants", {"preset": name, "seed": 0, "score": 0.2, "kw": {}}, preset=name,
+                       out=tmp_path)
+    mine = [r for r in results_store.read(path) if r["preset"] == name]
+    assert [(r["benchmark"], r["current"]) for r in mine] == [("presets", False), ("preset_variants", True)]
+    assert "base_preset" not in mine[-1]["extra"]
+
+
+def test_a_variant_measures_its_preset_only_with_the_presets_own_settings():
+    p = next(p for p in PRESETS if p.name == "masac-navigation-continuous-observe_agents")
+    assert results_store.measures_preset(p.name, {"total_frames": 500_000, "updates_per_batch": 12}, 500_000)
+    assert not results_store.measures_preset(p.name, {"updates_per_batch": 15})
+    assert not results_store.measures_preset(p.name, {}, frames=400_000)
+    assert not results_store.measures_preset(None, {})
+    parsed = results_store.parse_machine("AMD EPYC (AVX512), 2 cores, Python 3.11.7, numpy 2.4.6, torch 2.13.0+cpu")
+    assert parsed == {"cpu": "AMD EPYC, 2 cores", "cpu_capability": "AVX512",
+                      "versions": {"python": "3.11.7", "numpy": "2.4.6", "torch": "2.13.0+cpu"}}
+    assert json.loads(results_store.dumps(results_store.make_row("x", {"seed": 1}, live=False)))["seed"] == 1
