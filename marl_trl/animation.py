@@ -30,9 +30,9 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from .algorithms.export import CHECKPOINT_FILE, POLICY_FORMAT, load_policy
+from .algorithms.export import POLICY_FORMAT, load_policy
 from .algorithms.registry import policy_from_checkpoint
-from .checkpoint import load_checkpoint
+from .checkpoint import load_checkpoint, run_checkpoint
 from .environments import DEFAULT_MAX_EPISODE_STEPS, MultiAgentCoreEnv, episode_limit, innermost, make_env
 from .envs import BatchedCore, core_class, list_envs
 from .evaluation.baselines import make_policy
@@ -175,13 +175,8 @@ def _resolve(source, env, env_kwargs: dict, rows: int, seed: int) -> tuple[Tenso
     if not isinstance(source, (str, os.PathLike)):
         raise TypeError(f"policy_or_checkpoint must be a TorchRL policy module, the path of a checkpoint, policy file "
                         f"or run folder, or 'random'; got {type(source).__name__}.")
-    path = Path(source)
-    if path.is_dir():
-        if not (path / CHECKPOINT_FILE).is_file():
-            raise ValueError(f"run folder {path} holds no {CHECKPOINT_FILE}; give a checkpoint's or policy file's "
-                             f"path, or the folder of a run trained with a log_dir.")
-        path = path / CHECKPOINT_FILE
-    elif not path.is_file():
+    path = run_checkpoint(source)
+    if not path.is_file():
         raise ValueError(f"{path} does not exist; expected a run folder, a checkpoint (marl_trl.train), a policy file "
                          f"(marl-trl export) or 'random'.")
     data = _stored(path)

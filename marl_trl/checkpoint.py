@@ -28,10 +28,12 @@ from torchrl.envs import EnvBase
 
 from .environments import group_map
 
-__all__ = ["FORMAT", "POLICY_PLACEHOLDER", "VERSION", "checkpointable_plan", "config_dict", "env_signature",
-           "load_checkpoint", "load_losses", "save_checkpoint"]
+__all__ = ["CHECKPOINT_FILE", "FORMAT", "POLICY_PLACEHOLDER", "VERSION", "checkpointable_plan", "config_dict",
+           "env_signature", "load_checkpoint", "load_losses", "run_checkpoint", "save_checkpoint"]
 
 FORMAT = "marl-trl-checkpoint"
+#: a run folder's checkpoint
+CHECKPOINT_FILE = "checkpoint.pt"
 VERSION = 1
 REQUIRED = ("algorithm", "config", "env_name", "env_kwargs", "env_signature", "frames", "iteration", "history",
             "losses", "optimizer")
@@ -62,6 +64,17 @@ def save_checkpoint(path: str | os.PathLike, state: dict) -> Path:
     tmp = path.with_name(path.name + ".tmp")
     torch.save({"format": FORMAT, "version": VERSION, **state}, tmp)
     os.replace(tmp, path)
+    return path
+
+
+def run_checkpoint(path: str | os.PathLike) -> Path:
+    """``path`` itself, or for a run folder the ``checkpoint.pt`` it holds (a ``ValueError`` if it holds none)."""
+    path = Path(path)
+    if path.is_dir():
+        if not (path / CHECKPOINT_FILE).is_file():
+            raise ValueError(f"run folder {path} holds no {CHECKPOINT_FILE}; give a checkpoint's (or policy file's) "
+                             f"path, or the folder of a run trained with a log_dir.")
+        return path / CHECKPOINT_FILE
     return path
 
 

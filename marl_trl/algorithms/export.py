@@ -32,7 +32,15 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from ..checkpoint import FORMAT, POLICY_PLACEHOLDER, config_dict, env_signature, load_checkpoint
+from ..checkpoint import (
+    CHECKPOINT_FILE,
+    FORMAT,
+    POLICY_PLACEHOLDER,
+    config_dict,
+    env_signature,
+    load_checkpoint,
+    run_checkpoint,
+)
 from ..environments import make_env
 from .registry import build, config_from_checkpoint, get_spec, policy_from_checkpoint
 
@@ -42,7 +50,6 @@ __all__ = ["CHECKPOINT_FILE", "POLICY_FORMAT", "POLICY_VERSION", "export_checkpo
 POLICY_FORMAT = "marl-trl-policy"
 POLICY_VERSION = 1
 #: the checkpoint's name in a run folder
-CHECKPOINT_FILE = "checkpoint.pt"
 
 
 def policy_state(algorithm: str, config: Any, policy: TensorDictModuleBase, env: EnvBase | dict,
@@ -153,12 +160,7 @@ def export_checkpoint(source: str | os.PathLike, out: str | os.PathLike) -> Path
     ``checkpoint.pt``) to ``out``; what ``marl-trl export`` runs. The checkpoint must be of a registered env (the
     policy is rebuilt on it); for a run on a given env, use ``TrainResult.save_policy`` or :func:`save_policy` with
     that env."""
-    path = Path(source)
-    if path.is_dir():
-        if not (path / CHECKPOINT_FILE).is_file():
-            raise ValueError(f"run folder {path} holds no {CHECKPOINT_FILE}; give the checkpoint's path, or the folder "
-                             f"of a run trained with a log_dir.")
-        path = path / CHECKPOINT_FILE
+    path = run_checkpoint(source)
     ckpt = load_checkpoint(path)
     env_name, env_kwargs = ckpt["env_name"], ckpt["env_kwargs"]
     if env_name is None:

@@ -11,6 +11,7 @@ from typing import Any
 
 from torchrl.envs import EnvBase
 
+from ..checkpoint import CHECKPOINT_FILE
 from ..environments import cap_episodes, episode_limit, make_env
 from ..evaluation import baselines
 from ..evaluation.episodes import normalized
@@ -56,7 +57,7 @@ class Loop:
 
     @property
     def checkpoint_path(self) -> str | None:
-        return str(self.log_path / "checkpoint.pt") if self.log_path is not None else None
+        return str(self.log_path / CHECKPOINT_FILE) if self.log_path is not None else None
 
     def score(self, value: float) -> float | None:
         return normalized(value, self.baseline["random"], self.baseline["oracle"]) if self.baseline else None
