@@ -131,11 +131,12 @@ def write_run_config(path: Path, *, algorithm: str, config: Any, settings: Any, 
            if f.name not in ("eval_env", "callback", "resume", "log_dir", "env_kwargs")}
     if not isinstance(run["logger"], (str, type(None))):  # a Logger object: a replay logs to CSV
         run["logger"] = "csv"
+    fields = config_dict(config)
     return write_json(path, {
         "format": FORMAT, "algorithm": algorithm, "env": env_name or type(env).__name__,
-        "registered_env": env_name is not None, "env_kwargs": dict(settings.env_kwargs), "config": config_dict(config),
+        "registered_env": env_name is not None, "env_kwargs": dict(settings.env_kwargs), "config": fields,
         "run": run, "preset": preset.name if preset is not None else None,
-        "preset_fields": preset.config_overrides(list(config_dict(config))) if preset is not None else {},
+        "preset_fields": preset.config_overrides(list(fields)) if preset is not None else {},
         "overrides": dict(overrides), "resumed_from": settings.resume, **environment_record()})
 
 

@@ -31,10 +31,12 @@ LOGGERS = ("csv", "tensorboard", "wandb", None)
 BACKENDS = ("single", "multisync", "multiasync", "ray")
 
 
-def check_count(arg: str, value) -> int:
-    """``value`` when it is an int >= 1, else a ``ValueError`` naming ``arg``."""
+def check_count(arg: str, value, *, none_ok: bool = False) -> int | None:
+    """``value`` when it is an int >= 1 (or ``None`` with ``none_ok``), else a ``ValueError`` naming ``arg``."""
+    if value is None and none_ok:
+        return None
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{arg} must be an int >= 1, got {value!r}.")
+        raise ValueError(f"{arg} must be an int >= 1{' or None' if none_ok else ''}, got {value!r}.")
     return value
 
 
@@ -54,11 +56,6 @@ def check_device(device) -> None:
                          f"is False; torch {torch.__version__}); use 'cpu' or leave device unset.")
     if dev.type == "mps" and not torch.backends.mps.is_available():
         raise ValueError(f"device {device!r}: no MPS device on this machine; use 'cpu' or leave device unset.")
-
-
-def _check_optional_count(name: str, value) -> None:
-    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-        raise ValueError(f"{name} must be an int >= 1 or None, got {value!r}.")
 
 
 def _check_logger(logger) -> None:
@@ -163,7 +160,7 @@ class RunConfig:
         """Raise a ``ValueError`` (``TypeError`` for a wrong type) naming the first setting that makes no sense."""
         for name in ("total_frames", "num_envs", "eval_every", "checkpoint_every", "num_workers",
                      "max_episode_steps"):
-            _check_optional_count(name, getattr(self, name))
+            check_count(name, getattr(self, name), none_ok=True)
         for name in ("eval_episodes", "heldout_episodes"):
             check_count(name, getattr(self, name))
         for name in ("seed", "eval_seed", "heldout_seed"):
