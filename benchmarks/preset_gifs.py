@@ -1,20 +1,28 @@
 """Pictures of the shipped presets: each one trained from its defaults (seed 0), drawn next to a random policy on
-the same held-out episodes, for the docs' gallery (``docs/gallery.md``, written from the GIFs that exist).
+the same held-out episodes, for the docs' gallery (``docs/gallery.md``).
 
     python benchmarks/preset_gifs.py mappo-simple_spread maddpg-navigation-continuous-observe_agents
-    python benchmarks/preset_gifs.py --page-only       # rewrite docs/gallery.md from docs/figures/*.gif
+    python benchmarks/preset_gifs.py --from-run runs/<a finished seed-0 run of a preset> ...
+    python benchmarks/preset_gifs.py --page-only       # rewrite docs/gallery.md from the store
+    python benchmarks/preset_gifs.py --check           # docs/gallery.md is what the store and figures give
 
 A preset's run is ``marl_trl.train(preset.algorithm, env=preset.env, env_kwargs=preset.env_kwargs, seed=0)`` and
-nothing else (its run folder under ``runs/``); its held-out score goes in the caption. The episodes are the first
-two rows of the held-out seed (:data:`marl_trl.evaluation.protocol.HELDOUT_SEED`), which no training run sees.
-The figures are not results-store rows: the store's figures for these presets are the five-seed ones.
+nothing else (its run folder under ``runs/``); ``--from-run`` takes such a run that finished before (e.g. one of
+``benchmarks/presets.py``'s) instead of training again. The episodes are the first two rows of the held-out seed
+(:data:`marl_trl.evaluation.protocol.HELDOUT_SEED`), which no training run sees. Each drawn run is a row of
+benchmark ``preset_gifs`` in the results store (its held-out score, training wall time, and the run's own threads, CPU,
+versions, commit and date from its ``config.json``); the page's captions come from those rows.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
+
+import results_store as store  # benchmarks/ is on sys.path
+from results_io import preset_metric, team_size
 
 import marl_trl
 from marl_trl.evaluation.protocol import HELDOUT_SEED
@@ -23,43 +31,76 @@ from marl_trl.presets import PRESETS, get_preset
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ROOT / "docs" / "figures"
 PAGE = ROOT / "docs" / "gallery.md"
+NAME = "preset_gifs"  # the benchmark of its store rows (the script's name, as the report expects)
 EPISODES = 2
+KEY = ("base_preset",)  # one current gallery row per preset
 
 
 def _env_tag(p) -> str:
     return "-".join([p.env, *(k if v is True else f"{k}{v}" for k, v in sorted(p.env_kwargs.items()))])
 
 
-def draw(name: str) -> dict:
+def run_row(run_dir: Path) -> tuple[str, dict]:
+    """``(preset, store row)`` of a finished seed-0 preset run folder: its held-out result and the context it ran in
+    (from its ``result.json`` and ``config.json``); the command is this script's."""
+    done = json.loads((run_dir / "result.json").read_text())
+    ran = json.loads((run_dir / "config.json").read_text())
+    name = done.get("preset")
+    if name is None or done.get("seed") != 0 or done.get("frames") is None:
+        raise ValueError(f"{run_dir} is not a finished seed-0 run of a preset (preset {name!r}, seed "
+                         f"{done.get('seed')!r}); the gallery draws each preset's plain seed-0 run.")
+    p, h = get_preset(name), done["heldout"]
+    score = h.get("normalized_score") if preset_metric(p) == "normalized" else team_size(p) * h["mean"]
+    row = {"algorithm": p.algorithm, "env": p.env, "env_kwargs": p.env_kwargs, "preset": name, "seed": 0,
+           "frames": done["frames"], "wall_s": done["wall_time"], "score": score, "return": h["mean"],
+           "random": h.get("random"), "oracle": h.get("oracle"), "metric": preset_metric(p),
+           "heldout_episodes": h["episodes"], "run": run_dir.name, "torch_threads": ran["torch_threads"],
+           "cpu": f"{ran['cpu']}, {ran['cores']} cores", "cpu_capability": ran["cpu_capability"],
+           "versions": ran["versions"], "commit": ran["commit"], "date": ran["date"],
+           "command": store.context()["command"]}
+    # not a row *of* the preset (that would supersede benchmarks/presets.py's seed-0 row): it names it as base_preset
+    return name, store.make_row(NAME, row, live=False)
+
+
+def draw(run_dir: Path) -> dict:
+    """Draw the preset run ``run_dir`` and random on the same held-out episodes; add its row to the store."""
+    name, row = run_row(run_dir)
     p = get_preset(name)
-    result = marl_trl.train(p.algorithm, env=p.env, env_kwargs=p.env_kwargs, seed=0, progress=False, **p.when)
-    marl_trl.render(result.policy, env=p.env, env_kwargs=p.env_kwargs, path=FIGURES / f"{name}.gif",
+    marl_trl.render(run_dir, env=p.env, env_kwargs=p.env_kwargs, path=FIGURES / f"{name}.gif",
                     episodes=EPISODES, seed=HELDOUT_SEED, label=f"{p.algorithm} preset")
     marl_trl.render("random", env=p.env, env_kwargs=p.env_kwargs, path=FIGURES / f"random-{_env_tag(p)}.gif",
                     episodes=EPISODES, seed=HELDOUT_SEED)
-    info = {"preset": name, "score": result.heldout.get("normalized_score"), "run_dir": str(result.log_dir)}
-    (FIGURES / f"{name}.json").write_text(json.dumps({k: info[k] for k in ("preset", "score")}) + "\n")
-    return info
+    store.add([row], store.STORE, key=KEY)
+    return {"preset": name, "score": row["score"], "run": run_dir.name}
 
 
-def page() -> str:
+def train(name: str) -> Path:
+    p = get_preset(name)
+    return Path(marl_trl.train(p.algorithm, env=p.env, env_kwargs=p.env_kwargs, seed=0, progress=False,
+                               **p.when).log_dir)
+
+
+def page(rows: list[dict]) -> str:
+    """The gallery: each preset with a GIF and a current ``gallery`` row in ``rows``."""
+    drawn = {r["extra"]["base_preset"]: r for r in store.current(rows, NAME)}
     lines = ["# Gallery", "",
-             "<!-- generated by `python benchmarks/preset_gifs.py` from docs/figures/; do not edit -->", "",
+             "<!-- generated by `python benchmarks/preset_gifs.py` from the results store; do not edit -->", "",
              f"Each shipped preset trained from its defaults with seed 0 (`marl_trl.train(algorithm, env=...)`, "
              f"nothing else), next to uniform random actions on the same {EPISODES} held-out episodes (the first "
              f"rows of seed {HELDOUT_SEED}, which no training run sees). Drawn by `marl_trl.render`; the five-seed "
              "figures of each preset are on the [results page](results/index.md).", ""]
     for p in PRESETS:
-        gif = FIGURES / f"{p.name}.gif"
-        if not gif.exists():
+        r = drawn.get(p.name)
+        if r is None or not (FIGURES / f"{p.name}.gif").exists():
             continue
-        info = FIGURES / f"{p.name}.json"  # the run's held-out score, where this script drew the GIF
-        score = json.loads(info.read_text())["score"] if info.exists() else None
+        metric = r["extra"]["metric"].replace("-", " ")
         lines += [f"## `{p.name}`", "",
                   f"`marl_trl.train({p.algorithm!r}, env={p.env!r}"
                   + (f", env_kwargs={p.env_kwargs!r}" if p.env_kwargs else "") + ")`"
-                  + (f": held-out normalized score {score:.3f} (this seed, 2,000 episodes)" if score is not None
-                     else ""), "",
+                  + f": held-out {metric} {r['score']:.3f} (this run, {r['extra']['heldout_episodes']:,} episodes; "
+                  f"random {r['random']:.2f}" + (f", oracle {r['oracle']:.2f}" if r["oracle"] is not None else "")
+                  + f" in return), {r['frames']:,} frames, {r['wall_s']:.0f} s on {r['torch_threads']} torch "
+                  f"thread{'s' if r['torch_threads'] != 1 else ''}", "",
                   "| trained | random |", "|---|---|",
                   f"| ![{p.name}](figures/{p.name}.gif) | ![random](figures/random-{_env_tag(p)}.gif) |", ""]
     return "\n".join(lines)
@@ -67,13 +108,19 @@ def page() -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("presets", nargs="*")
+    ap.add_argument("presets", nargs="*", help="presets to train (seed 0) and draw")
+    ap.add_argument("--from-run", nargs="+", default=[], type=Path, help="finished seed-0 preset run folders to draw")
     ap.add_argument("--page-only", action="store_true")
+    ap.add_argument("--check", action="store_true")
     args = ap.parse_args()
+    if args.check:
+        if PAGE.read_text() != page(store.read()):
+            sys.exit(f"{PAGE} is stale: run python benchmarks/preset_gifs.py --page-only")
+        return
     if not args.page_only:
-        for name in args.presets:
-            print(json.dumps(draw(name)), flush=True)
-    PAGE.write_text(page())
+        for run_dir in [*args.from_run, *(train(name) for name in args.presets)]:
+            print(json.dumps(draw(run_dir)), flush=True)
+    PAGE.write_text(page(store.read()))
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 import torch
-from results_io import add_run, machine  # benchmarks/ is on sys.path
+from results_io import add_run, machine, preset_metric, team_size  # benchmarks/ is on sys.path
 
 import marl_trl
 from marl_trl.evaluation.protocol import heldout_evaluation
@@ -50,8 +50,8 @@ def run_one(preset_name: str, seed: int, policy_dir: Path | None = None) -> dict
         torch.save(result.policy, policy_dir / f"{p.name}-seed{seed}.pt")
     row = {"preset": p.name, "seed": seed, "frames": result.history[-1]["frames"], "wall_s": wall,
            "threads": torch.get_num_threads(), **{f"heldout_{k}": v for k, v in result.heldout.items()}}
-    if p.env.startswith("Foraging-"):  # EPyMARL's metric: the team return (the agents' rewards summed), in [0, 1]
-        n = len(marl_trl.make_env(p.env, **p.env_kwargs).group_map["agents"])
+    if preset_metric(p) == "team-return":  # no oracle: EPyMARL's metric, the agents' returns summed
+        n = team_size(p)
         row.update(score=n * row["heldout_mean"], team_random=n * row["heldout_random"], team_players=n)
         if p.algorithm in ("mappo", "ippo", "coma"):  # a stochastic actor: also as trained, sampled
             sampled = heldout_evaluation(result.policy, p.env, p.env_kwargs, exploration="random")

@@ -26,6 +26,7 @@ import compatibility
 import curves
 import numpy as np
 import results_store as store
+from results_io import preset_metric
 
 from marl_trl.evaluation.stats import aggregate
 from marl_trl.presets import PRESETS
@@ -87,16 +88,11 @@ def figure_head(entry: dict) -> str:
     """The measured part of a preset's ``figure`` in presets.toml, from its current rows."""
     s, ret, wall = entry["stats"], entry["returns"], entry["wall"]
     scores = " / ".join(f"{r['score']:.3f}" for r in entry["rows"])
-    head = (f"{metric(entry['preset'])} IQM {s['iqm']:.3f} [95% CI {s['ci_low']:.3f}, {s['ci_high']:.3f}] over "
-            f"{s['runs']} seeds ({scores}), mean {s['mean']:.3f} ± {s['std']:.3f}")
+    head = (f"{preset_metric(entry['preset'])} IQM {s['iqm']:.3f} [95% CI {s['ci_low']:.3f}, "
+            f"{s['ci_high']:.3f}] over {s['runs']} seeds ({scores}), mean {s['mean']:.3f} ± {s['std']:.3f}")
     if ret is not None:
         head += f", {RETURN.get(entry['preset'].env, 'return')} {ret['mean']:.2f} ± {ret['std']:.2f}"
     return head + f"; {wall[0]:.0f}-{wall[1]:.0f} s per run"
-
-
-def metric(p) -> str:
-    """What a preset's score is: the paired normalized score, or on LBF (no oracle) EPyMARL's team return."""
-    return "team-return" if p.env.startswith("Foraging-") else "normalized"
 
 
 def _env(p) -> str:
@@ -112,7 +108,7 @@ def readme_table(rows: list[dict] | None = None) -> str:
     for e in preset_stats(rows):
         p, s = e["preset"], e["stats"]
         iqm = f"**{s['iqm']:.3f}** [{s['ci_low']:.3f}, {s['ci_high']:.3f}]" if s else "—"
-        iqm += " ‡" if s and metric(p) == "team-return" else ""
+        iqm += " ‡" if s and preset_metric(p) == "team-return" else ""
         wall = f"{e['wall'][0]:.0f}–{e['wall'][1]:.0f}" if e["wall"] else "—"
         frames = f"{e['frames'][0]:,}" + (" †" if e["frames"][1] else "")
         seeds = f"{len(e['seeds'])} ({_ranges(e['seeds'])})" if e["seeds"] else "0"

@@ -20,6 +20,10 @@ from pathlib import Path
 import numpy as np
 import results_store as store
 import torch
+from marl_trl.envs import resolve_name
+
+import marl_trl
+from marl_trl.evaluation.baselines import ORACLE_ENVS
 
 RESULTS = store.RESULTS
 log = logging.getLogger(__name__)
@@ -113,3 +117,15 @@ def patched(replacements):
                 delattr(owner, attr)
             else:
                 setattr(owner, attr, original)
+
+
+def preset_metric(p) -> str:
+    """What a preset's figures score: ``"normalized"``, the paired normalized score, where the env has an oracle
+    (:data:`marl_trl.evaluation.baselines.ORACLE_ENVS`); else ``"team-return"``, the agents' held-out returns summed
+    (EPyMARL's metric on Level-Based Foraging: 1 = all food eaten)."""
+    return "normalized" if resolve_name(p.env)[0] in ORACLE_ENVS else "team-return"
+
+
+def team_size(p) -> int:
+    """Agents of a preset's env (its ``"agents"`` group): the factor from the per-agent mean to the team return."""
+    return len(marl_trl.make_env(p.env, **p.env_kwargs).group_map["agents"])

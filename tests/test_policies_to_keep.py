@@ -89,6 +89,10 @@ def test_load_policy_of_a_checkpoint_is_its_greedy_policy_and_refuses_another_la
     env = fresh_env("navigation")
     want = actions(qmix_run.policy, env)
     torch.testing.assert_close(actions(marl_trl.load_policy(qmix_run.checkpoint, env), env), want, rtol=0, atol=0)
+    run_folder = Path(qmix_run.checkpoint).parent  # the run's folder, as marl_trl.render takes it
+    torch.testing.assert_close(actions(marl_trl.load_policy(run_folder, env), env), want, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="holds no checkpoint.pt"):
+        marl_trl.load_policy(tmp_path, env)
     path = qmix_run.save_policy(tmp_path / "policy.pt")
     four_agents = marl_trl.make_env("navigation", n_agents=4)
     with pytest.raises(ValueError, match=r"layout \{'agents': \[3, 8.*this env has \{'agents': \[4, 8.*"

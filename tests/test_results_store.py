@@ -57,7 +57,7 @@ def test_presets_toml_figures_carry_the_stores_iqm_interval_and_seeds():
     for e in report.preset_stats(ROWS):
         s = e["stats"]
         figure = e["preset"].result["figure"]
-        head = f"{report.metric(e['preset'])} IQM {s['iqm']:.3f} [95% CI {s['ci_low']:.3f}, {s['ci_high']:.3f}] "
+        head = f"{report.preset_metric(e['preset'])} IQM {s['iqm']:.3f} [95% CI {s['ci_low']:.3f}, {s['ci_high']:.3f}] "
         assert figure.startswith(head + f"over {len(e['seeds'])} seeds"), figure
     table = report.readme_table(ROWS)
     assert sum(line.startswith("| ") for line in table.splitlines()) == len(PRESETS) + 1  # the header, one per preset
@@ -173,3 +173,16 @@ def test_a_variant_measures_its_preset_only_with_the_presets_own_settings():
     assert parsed == {"cpu": "AMD EPYC, 2 cores", "cpu_capability": "AVX512",
                       "versions": {"python": "3.11.7", "numpy": "2.4.6", "torch": "2.13.0+cpu"}}
     assert json.loads(results_store.dumps(results_store.make_row("x", {"seed": 1}, live=False)))["seed"] == 1
+
+
+def test_the_gallery_page_is_generated_from_the_store():
+    import preset_gifs
+
+    assert preset_gifs.PAGE.read_text() == preset_gifs.page(ROWS), "run python benchmarks/preset_gifs.py --page-only"
+    drawn = {r["extra"]["base_preset"]: r for r in results_store.current(ROWS, preset_gifs.NAME)}
+    with_gif = {p.name for p in PRESETS if (preset_gifs.FIGURES / f"{p.name}.gif").exists()}
+    assert with_gif <= set(drawn), f"GIFs without their run's row: {sorted(with_gif - set(drawn))}"
+    assert all(r["preset"] is None for r in drawn.values())  # a gallery row never supersedes a preset's seed row
+    name = sorted(with_gif)[0]
+    tampered = [{**r, "score": r["score"] + 0.5} if r is drawn[name] else r for r in ROWS]
+    assert preset_gifs.page(tampered) != preset_gifs.page(ROWS)  # the captions are the rows' figures

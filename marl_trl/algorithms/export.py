@@ -115,16 +115,17 @@ def _read(path: Path) -> dict:
 
 def load_policy(path: str | os.PathLike, env: EnvBase) -> TensorDictModuleBase:
     """The greedy policy of a policy file (:func:`save_policy`, ``TrainResult.save_policy``, ``marl-trl export``) or
-    of a full checkpoint (then :func:`~marl_trl.algorithms.registry.policy_from_checkpoint`), rebuilt for ``env``, an
-    env of the layout it was trained on (another layout is a ``ValueError``).
+    of a full checkpoint (then :func:`~marl_trl.algorithms.registry.policy_from_checkpoint`), or of the run folder
+    that holds one (as :func:`marl_trl.render` takes it), rebuilt for ``env``, an env of the layout it was trained on
+    (another layout is a ``ValueError``).
 
     The policy is the same module ``train`` returned: use it as ``env.rollout(n, policy)`` (a recurrent one on
     ``marl_trl.recurrent_env(env, policy)``) or ``marl_trl.evaluate(policy, env)``.
     """
-    path = Path(path)
     if not isinstance(env, EnvBase):
         raise TypeError(f"env must be a TorchRL EnvBase of the layout the policy was trained on (e.g. "
                         f"marl_trl.make_env(name)), got {type(env).__name__}.")
+    path = run_checkpoint(path)
     data = _read(path)
     if data["format"] == FORMAT:
         return policy_from_checkpoint(path, env)[0]
