@@ -37,7 +37,8 @@ PRESETS_TOML = store.ROOT / "marl_trl" / "presets.toml"
 FIGURE = "figures/preset_scores.png"
 MARKERS = ("<!-- results:start -->", "<!-- results:end -->")
 #: benchmark -> the script that writes its rows, where the names differ
-SCRIPTS = {"actor_critic": "train_actor_critic.py", "value_decomposition": "train_value_decomposition.py"}
+SCRIPTS = {"actor_critic": "train_actor_critic.py", "value_decomposition": "train_value_decomposition.py",
+           "peers": "peers/run.py"}
 #: benchmark -> [(picture under docs/results/, caption)] its page shows (drawn by the benchmark, not from the store)
 PICTURES = {"communication": [
     ("figures/communication_attention.png", "Who attends to whom on one held-out episode: TarMAC (`tarmac-1`, 600k "
