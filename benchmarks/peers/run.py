@@ -130,6 +130,9 @@ def main(argv=None) -> list[dict]:
                 print(json.dumps(row), flush=True)
                 if args.store:
                     stored = {k: v for k, v in row.items() if k not in ("task", "versions")}
+                    if "overrides" in stored:  # hydra's run dir, relative to the repository: no machine's paths
+                        root = f"{HERE.parents[1]}/"
+                        stored["overrides"] = [o.replace(root, "") for o in stored["overrides"]]
                     add_run(NAME, {**stored, "env": task, "peer_versions": row["versions"]},
                             key=("system", "overrides"))
                 rows.append(row)
