@@ -100,6 +100,23 @@ def draw(rows: list[dict], path: Path, title: str) -> None:
         ax.axis("off")
     fig.suptitle(f"{title}: mean over seeds, band lowest to highest", fontsize=8)
     fig.tight_layout()
+    save_png(fig, path, digest(rows))
+
+
+def save_png(fig, path: Path, data_digest: str) -> None:
+    """Write ``fig`` to the PNG ``path`` tagged with the digest of what it plots (read back by :func:`png_digest`),
+    and close it."""
+    import matplotlib.pyplot as plt
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, metadata={"Software": None, "Description": f"data sha256 {digest(rows)}"})
+    fig.savefig(path, metadata={"Software": None, "Description": f"data sha256 {data_digest}"})
     plt.close(fig)
+
+
+def png_digest(path: Path) -> str | None:
+    """The digest :func:`save_png` tagged the PNG ``path`` with (``None``: untagged)."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        text = im.info.get("Description", "")
+    return text.removeprefix("data sha256 ") if text.startswith("data sha256 ") else None

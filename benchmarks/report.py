@@ -254,17 +254,7 @@ def draw_figure(rows: list[dict], path: Path) -> None:
     ax.set_xlabel("normalized score (IQM over seeds, 95% interval)")
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, metadata={"Software": None, "Description": f"data sha256 {figure_digest(rows)}"})
-    plt.close(fig)
-
-
-def _png_digest(path: Path) -> str | None:
-    from PIL import Image
-
-    with Image.open(path) as im:
-        text = im.info.get("Description", "")
-    return text.removeprefix("data sha256 ") if text.startswith("data sha256 ") else None
+    curves.save_png(fig, path, figure_digest(rows))
 
 
 # --------------------------------------------------------------------------------- presets.toml and the README
@@ -322,7 +312,7 @@ def write(store_path: Path = store.STORE, docs: Path = DOCS, readme: Path | None
         path.unlink()
         done.append(f"removed {path}")
     for name, (digest, draw) in want.items():
-        if not (docs / name).exists() or _png_digest(docs / name) != digest:
+        if not (docs / name).exists() or curves.png_digest(docs / name) != digest:
             draw(docs / name)
             done.append(f"wrote {docs / name}")
     toml = presets_toml.read_text()
@@ -353,7 +343,7 @@ def check(store_path: Path = store.STORE, docs: Path = DOCS, readme: Path | None
     out += [f"{p} is not generated from the store" for p in sorted(docs.glob("*.md")) if p.name not in want]
     want_figures = figures(rows)
     for name, (digest, _) in want_figures.items():
-        if not (docs / name).exists() or _png_digest(docs / name) != digest:
+        if not (docs / name).exists() or curves.png_digest(docs / name) != digest:
             out.append(f"{docs / name} does not plot the store's figures")
     out += [f"{p} is not generated from the store" for p in sorted(docs.glob("figures/curves_*.png"))
             if p.relative_to(docs).as_posix() not in want_figures]
