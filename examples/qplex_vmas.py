@@ -32,7 +32,8 @@ def main(iterations: int = 50, num_envs: int = 32, seed: int = 0) -> tuple[float
                          TeamReward("agents"))
     n_agents, obs_dim = env.full_observation_spec_unbatched["agents", "observation"].shape
     n_actions = env.full_action_spec_unbatched["agents", "action"].space.n
-    policy, egreedy = make_q_policy(env, "agents", default_config("qplex", eps_anneal_frames=20_000))
+    cfg = default_config("qplex", eps_anneal_frames=20_000, hidden_sizes=(64, 64))
+    policy, egreedy = make_q_policy(env, "agents", cfg)
     loss = QPLEXLoss(policy[0], QPLEXMixer(n_agents * obs_dim, n_agents, n_actions, embed_dim=32), n_actions)
     loss.set_keys(state=("agents", "observation"))  # no "state" in VMAS: the joint observation
     loss.make_value_estimator(gamma=0.9)

@@ -191,7 +191,7 @@ def field_docs(cls: type) -> dict[str, str]:
 
     >>> from marl_trl.algorithms import QMIXConfig
     >>> field_docs(QMIXConfig)["gamma"]
-    'discount of the TD(0) target'
+    'discount of the TD target'
     """
     import dataclasses
     import inspect

@@ -14,6 +14,7 @@ import marl_trl
 from marl_trl import envs
 from marl_trl.algorithms import build
 from marl_trl.algorithms.groups import is_fixed
+from marl_trl.algorithms.qlearning import td_steps
 from marl_trl.algorithms.registry import group_policy_from_checkpoint
 from marl_trl.checkpoint import POLICY_PLACEHOLDER, load_checkpoint
 from marl_trl.objectives import JointDDPGLoss
@@ -211,6 +212,17 @@ def test_value_targets_follow_n_steps(name):
     out = parts.loss(batch.reshape(-1))
     out["loss"].backward()
     assert torch.isfinite(out["loss"])
+
+
+@pytest.mark.parametrize("changes, steps", [({}, 8), ({"n_steps": 1}, 1), ({"td_lambda": 0.6}, 1)])
+def test_default_targets_are_8_step_returns_unless_td_lambda(changes, steps):
+    # n_steps=None: 8-step TD(0) targets; with td_lambda (alone: no n_steps needed) the TD(lambda) sequences
+    env = envs.make_env("navigation", num_envs=4, seed=0)
+    cfg = marl_trl.default_config("qmix", hidden_sizes=(16,), **changes)
+    assert cfg.n_steps == changes.get("n_steps") and td_steps(cfg) == steps
+    parts = build("qmix", env, cfg)
+    batch = parts.process_batch(rollout(env, parts.exploration_policy, 30))
+    assert batch.get("steps_to_next_obs", torch.ones(1, dtype=torch.long)).max() == steps
 
 
 # ------------------------------------------------------------------------------------------- MAPPO critic inputs

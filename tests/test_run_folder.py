@@ -97,7 +97,8 @@ def test_train_help_lists_the_algorithms_and_config_lists_fields_with_the_preset
     assert out.returncode == 0 and all(name in out.stdout for name in marl_trl.list_algorithms())
     shown = cli("config", "qmix", "--env", "navigation", "--json", timeout=120)
     rows = {r["field"]: r for r in json.loads(shown.stdout)["fields"]}
-    assert rows["gamma"]["preset"] == 0.8 and rows["gamma"]["default"] == 0.99 and rows["gamma"]["doc"]
+    default = marl_trl.default_config("qmix").gamma
+    assert rows["gamma"]["preset"] == 0.8 and rows["gamma"]["default"] == default and rows["gamma"]["doc"]
     assert "qplex_heads" not in rows
 
 

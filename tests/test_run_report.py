@@ -33,8 +33,8 @@ def test_a_run_folder_ends_with_a_report_of_its_heldout_result_config_and_versio
     assert f"Normalized score **{vdn_run.normalized_score:.3f}**" in text and "16 episodes on seed 1000003" in text
     assert "![learning curve](learning_curve.png)" in text and (folder / "learning_curve.png").is_file()
     # what differs from the defaults, who set it and what it means; defaults are not listed as changes
-    assert "| batch_size | `16` | `128` | you | transitions per gradient update" in text
-    assert "| gamma |" not in text.split("<details>")[0] and "| gamma | `0.99` |" in text.split("<details>")[1]
+    assert "| batch_size | `16` | `2048` | you | transitions per gradient update" in text
+    assert "| gamma |" not in text.split("<details>")[0] and "| gamma | `0.97` |" in text.split("<details>")[1]
     assert "| heldout_episodes | `16` | `2000` |" in text
     assert f"| torch | {config['versions']['torch']} |" in text and f"commit `{config['commit']}`" in text
     assert f"marl-trl train --config {folder / 'config.json'}" in text

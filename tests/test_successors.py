@@ -108,7 +108,7 @@ def test_weighted_qmix_weights_are_one_or_alpha_by_its_rule(name, weighting):
 
 def test_qplex_target_is_double_q():
     env = envs.make_env("two_step", num_envs=16, seed=0)
-    parts = build("qplex", env, hidden_sizes=(8,), eps_init=1.0, eps_end=1.0, gamma=0.5)
+    parts = build("qplex", env, hidden_sizes=(8,), eps_init=1.0, eps_end=1.0, gamma=0.5, n_steps=1)
     loss = parts.loss
     with torch.no_grad():
         for p in loss.target_local_value_network_params.values(True, True):

@@ -130,7 +130,7 @@ def test_a_two_layer_hypernetwork_run_resumes_from_its_checkpoint(tmp_path):
 @pytest.mark.parametrize("name", VALUE_ALGORITHMS)
 def test_process_batch_adds_team_reward_and_drops_policy_outputs(name):
     env = nav()
-    parts = build(name, env, **tiny(name))
+    parts = build(name, env, n_steps=1, **tiny(name))  # one-step rewards: the team mean as collected
     batch = collected_batch(parts, env)
     stored = set(batch.keys(True))
     assert ("agents", "action_value") not in stored and ("agents", "chosen_action_value") not in stored
@@ -146,7 +146,7 @@ def test_iql_targets_are_per_agent():
     keys = parts.loss.tensor_keys
     assert (keys.reward, keys.done, keys.terminated) == (("agents", "reward"), ("agents", "done"),
                                                          ("agents", "terminated"))
-    assert parts.loss.value_estimator.gamma == pytest.approx(0.99)
+    assert parts.loss.value_estimator.gamma == pytest.approx(marl_trl.default_config("iql").gamma)
 
 
 def test_team_reward_spec_when_appended_to_env():
@@ -227,8 +227,9 @@ def test_epsilon_anneals_with_frames_and_explores_per_agent():
 def test_network_variants_build_and_train(share_params, agent_id):
     torch.manual_seed(0)
     env = nav()
+    # TD(0) without double Q: the targets depend on the target networks only, which stay put
     parts = build("qmix", env, share_params=share_params, agent_id=agent_id, hidden_sizes=(), mixing_embed_dim=4,
-                  lr=1e-2)
+                  lr=1e-2, double_q=False, n_steps=1)
     batch = collected_batch(parts, env)
     opt = make_optimizer(parts)
     start = [p.detach().clone() for p in parts.parameters()]

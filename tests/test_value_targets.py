@@ -67,8 +67,8 @@ def test_double_q_takes_the_action_of_the_online_agents_and_the_value_of_the_tar
 
 
 def test_iql_double_q_is_torchrls_double_dqn():
-    assert build("iql", envs.make_env("navigation", num_envs=2), double_q=True).loss.double_dqn
-    assert not build("iql", envs.make_env("navigation", num_envs=2)).loss.double_dqn
+    assert build("iql", envs.make_env("navigation", num_envs=2)).loss.double_dqn  # the default
+    assert not build("iql", envs.make_env("navigation", num_envs=2), double_q=False).loss.double_dqn
 
 
 def test_standardised_rewards_keep_their_statistics_through_a_checkpoint(tmp_path):
@@ -86,6 +86,7 @@ def test_standardised_rewards_keep_their_statistics_through_a_checkpoint(tmp_pat
 
 @pytest.mark.parametrize("changes, field", [({"td_lambda": 1.5}, "td_lambda"), ({"td_lambda": -0.1}, "td_lambda"),
                                             ({"td_lambda": 0.6, "n_steps": 3}, "n_steps"),
+                                            ({"gamma": 0.0, "n_steps": 3}, "n_steps"),
                                             ({"double_q": "yes"}, "double_q")])
 def test_bad_target_fields_name_the_field(changes, field):
     with pytest.raises(ValueError, match=field):

@@ -4,7 +4,7 @@ env_kwargs) sets, and one line of meaning (``marl-trl config ALGORITHM [--env EN
 >>> rows = config_table("qmix", env="navigation")
 >>> row = next(r for r in rows if r["field"] == "gamma")
 >>> row["default"], row["preset"], row["doc"]
-(0.99, 0.8, 'discount of the TD(0) target')
+(0.97, 0.8, 'discount of the TD target')
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ from torchrl.objectives import DQNLoss
 from ..nn import make_q_policy
 from ..transforms import GroupDoneFlags, NStepReturns
 from .base import AlgorithmParts, AlgorithmSpec
-from .qlearning import DoubleQFields, QLearningConfig, only_group, policy_intermediates, value_parts
+from .qlearning import DoubleQFields, QLearningConfig, only_group, policy_intermediates, td_steps, value_parts
 
 __all__ = ["IQLConfig", "SPECS", "build_iql"]
 
@@ -58,7 +58,7 @@ def build_iql(env: EnvBase, cfg: IQLConfig) -> AlgorithmParts:
                   reward=(g, "reward"), done=(g, "done"), terminated=(g, "terminated"))
     # per-agent done flags where the env has root ones only (VMAS, LBForaging)
     process_batch = Compose(GroupDoneFlags([g]), policy_intermediates(g),
-                            NStepReturns(cfg.n_steps, cfg.gamma, reward_key=(g, "reward")))
+                            NStepReturns(td_steps(cfg), cfg.gamma, reward_key=(g, "reward")))
     return value_parts(loss, policy, egreedy, cfg, process_batch, env, (g, "reward"))
 
 

@@ -89,6 +89,12 @@ class PPOConfig(ConfigBase, RecurrentFields, CommFields):
     steps (minibatches of ``minibatch_size // seq_len`` sequences); the critics stay feed-forward.
 
     Frames are env transitions: one step of a batch of ``B`` envs is ``B`` frames (each holds every agent).
+
+    The default ``minibatch_size`` gives 4 minibatches of the default batch, 40 gradient steps per batch. MAPPO's
+    one minibatch (the default before, 3,200) on VMAS navigation / balance with BenchMARL's task arguments, 120k
+    frames, greedy return on 200 held-out episodes, seeds 0-2 (1 torch thread): 0.826 / 0.845 / 0.788 and 29.2 /
+    32.4 / 30.5; 800: 0.938 / 0.840 / 0.876 and 42.7 / 36.0 / 39.6 in about 1.4x the wall time (seed 0: 1,600 0.930
+    and 33.7; 400 x 5 epochs 0.899 and 39.4; 800 x 15 epochs balance 44.3 in 2x the time; 128x128 39.9)
     """
 
     lr: float = 7e-4  # Adam learning rate, actor and critic (MAPPO's MPE runs: 7e-4)
@@ -102,7 +108,7 @@ class PPOConfig(ConfigBase, RecurrentFields, CommFields):
     clip_value: bool = True  # PPO-style value clipping with radius clip_epsilon, in normalised space (MAPPO: on)
     frames_per_batch: int = 3_200  # env frames per iteration (MAPPO's MPE runs: 128 envs x 25 steps)
     num_epochs: int = 10  # PPO epochs over each batch (MAPPO: 10 on MPE; the paper's suggestion 3: 5-15)
-    minibatch_size: int = 3_200  # frames per gradient step; = frames_per_batch is one minibatch (MAPPO)
+    minibatch_size: int = 800  # frames per gradient step (4 minibatches of the default batch; MAPPO: 1)
     hidden_sizes: tuple[int, ...] = (64, 64)  # actor and critic hidden layers (MAPPO: 2 x 64)
     activation: str = "tanh"  # hidden activation: "tanh" (MAPPO's MPE runs), "relu" or "elu"
     share_params: bool = True  # one actor (and IPPO critic) for all agents of a group (MAPPO: shared policy)

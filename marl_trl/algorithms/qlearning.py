@@ -36,10 +36,11 @@ log = logging.getLogger(__name__)
 
 __all__ = ["HYPERNET_LAYERS", "MIXER_INPUTS", "DoubleQFields", "HypernetFields", "JointFields", "MixerFields",
            "QLearningConfig", "build_mixed", "finish_joint", "joint_agents", "mixer_key", "needs_state", "only_group",
-           "policy_intermediates", "team_parts", "value_parts"]
+           "policy_intermediates", "td_steps", "team_parts", "value_parts"]
 
 MIXER_INPUTS = ("auto", "state", "observations")
 HYPERNET_LAYERS = (1, 2)
+DEFAULT_TD_STEPS = 8  # n_steps=None with TD(0) targets
 
 
 @dataclass(frozen=True)
@@ -49,14 +50,23 @@ class QLearningConfig(ConfigBase, RecurrentFields, CommFields):
     (:class:`~marl_trl.config.CommFields`) lets the agents' Q-networks exchange messages.
 
     Frames are env transitions: one step of a batch of ``B`` envs is ``B`` frames.
+
+    The defaults are the generic recipe (no preset applies), chosen on VMAS navigation with BenchMARL's task
+    arguments (3 agents, 9 discrete actions, 100-step episodes; greedy return on 200 held-out episodes, random
+    -0.86; seed 0, 1 torch thread, benchmarks/peers/systems.py's evaluation). pymarl's QMIX settings, the defaults
+    before (lr 5e-4, gamma 0.99, 50 updates of 128 per 1,000 frames, TD(0), 64x64): -2.89 at 120k frames, below
+    random, as BenchMARL's (-4.12) and TorchRL's (-3.06) QMIX. TD(0) on 6,400-frame batches with 8 updates of 2,048
+    (double Q, tau 0.02, 128x128): -2.1 / -2.6 at 640k (lr 3e-3 / 1e-3); 3-step returns -1.6, 5-step 0.29, 8-step
+    0.66, 12-step 0.63 at 320k (gamma 0.97; 8-step with gamma 0.9 0.51, 0.99 0.53); 8-step with 16 updates per
+    batch: 0.954 / 0.962 / 0.956 over seeds 0-2 at 320k frames in 102-149 s, balance 50.3 (seed 0).
     """
 
-    lr: float = 5e-4  # optimiser learning rate (pymarl's QMIX default)
-    gamma: float = 0.99  # discount of the TD(0) target
-    batch_size: int = 128  # transitions per gradient update, sampled from the replay buffer
+    lr: float = 1e-3  # optimiser learning rate
+    gamma: float = 0.97  # discount of the TD target
+    batch_size: int = 2048  # transitions per gradient update, sampled from the replay buffer
     buffer_size: int = 100_000  # replay buffer capacity in transitions (oldest dropped first)
-    frames_per_batch: int = 1_000  # env frames collected between rounds of updates
-    updates_per_batch: int = 50  # gradient updates after each collected batch
+    frames_per_batch: int = 6_400  # env frames collected between rounds of updates
+    updates_per_batch: int = 16  # gradient updates after each collected batch
     # a denser start: the batches collected within the first warmup_frames frames get warmup_updates_per_batch
     # updates each instead (0: no warm-up), so the greedy policy of the first evaluations has had more updates
     warmup_frames: int = 0
@@ -66,8 +76,8 @@ class QLearningConfig(ConfigBase, RecurrentFields, CommFields):
     eps_anneal_frames: int = 50_000  # frames over which epsilon goes linearly from eps_init to eps_end
     # float in (0, 1): Polyak SoftUpdate with tau=target_update after every update;
     # int >= 1: HardUpdate, target networks copied every `target_update` updates.
-    target_update: float | int = 0.005
-    hidden_sizes: tuple[int, ...] = (64, 64)  # per-agent Q-network hidden layers; () is a linear Q-network
+    target_update: float | int = 0.02
+    hidden_sizes: tuple[int, ...] = (128, 128)  # per-agent Q-network hidden layers; () is a linear Q-network
     activation: str = "relu"  # hidden activation: "relu", "tanh" or "elu"
     share_params: bool = True  # one Q-network for all agents of a group (else one per agent)
     agent_id: bool = True  # append a one-hot agent id to the observations (lets a shared network specialise)
@@ -75,7 +85,9 @@ class QLearningConfig(ConfigBase, RecurrentFields, CommFields):
     optimizer: str = "adam"  # "adam" or "rmsprop" (RMSprop with alpha=0.99, eps=1e-5, as in pymarl)
     lr_end: float | None = None  # None: lr throughout; else lr decays linearly to lr_end at total_frames
     loss_function: str = "l2"  # TD-error loss: "l2", "l1" or "smooth_l1"
-    n_steps: int = 1  # TD target over n steps (TorchRL's MultiStep on collected batches); 1 is TD(0)
+    # TD target over n steps (TorchRL's MultiStep on collected batches); 1 is TD(0).
+    # None: 8 steps (1 with td_lambda or gamma 0)
+    n_steps: int | None = None
     # TD(lambda) targets over replayed sequences (TorchRL's TDLambda estimator; pymarl2's QMIX: 0.6); None is TD(0).
     # Any lambda replays sequences (seq_len steps), also for MLP agents.
     td_lambda: float | None = None
@@ -87,8 +99,9 @@ class QLearningConfig(ConfigBase, RecurrentFields, CommFields):
         the checks of its own fields)."""
         self.check_optimisation()
         self.check_probabilities("gamma", "eps_init", "eps_end")
-        self.check_ints("batch_size", "buffer_size", "frames_per_batch", "updates_per_batch", "eps_anneal_frames",
-                        "n_steps")
+        self.check_ints("batch_size", "buffer_size", "frames_per_batch", "updates_per_batch", "eps_anneal_frames")
+        if self.n_steps is not None:
+            self.check_ints("n_steps")
         self.check_not_above("batch_size", "buffer_size", "a sample cannot exceed the buffer")
         self.check_not_above("eps_end", "eps_init", "epsilon anneals downwards")
         self.check_ints("warmup_frames", "warmup_updates_per_batch", minimum=0)
@@ -104,8 +117,10 @@ class QLearningConfig(ConfigBase, RecurrentFields, CommFields):
         self.check_comm()
         self.check_number("td_lambda", 0.0, 1.0, none_ok=True)
         self.check_bools("standardise_rewards")
-        if self.td_lambda is not None and self.n_steps > 1:
+        if self.td_lambda is not None and self.n_steps is not None and self.n_steps > 1:
             raise self.bad("n_steps", "1 when td_lambda is set (TD(lambda) already mixes every n-step return)")
+        if self.gamma == 0 and self.n_steps is not None and self.n_steps > 1:
+            raise self.bad("n_steps", "1 or None with gamma=0 (every n-step return is then the one-step reward)")
 
 
 @dataclass(frozen=True)
@@ -114,7 +129,7 @@ class DoubleQFields:
     QMIX take the online agents', QTRAN the target agents')."""
 
     # the next action by the online agents, its value by the target agents (and mixer)
-    double_q: bool = False
+    double_q: bool = True
 
     def check_double_q(self) -> None:
         self.check_bools("double_q")
@@ -165,6 +180,22 @@ def only_group(env: EnvBase) -> str:
     return group
 
 
+def td_steps(cfg: QLearningConfig) -> int:
+    """The steps of ``cfg``'s TD target: ``n_steps``, else 8 (TD(0) over 8-step returns), or 1 with ``td_lambda``
+    or ``gamma=0``.
+
+    >>> from marl_trl.algorithms import QMIXConfig
+    >>> td_steps(QMIXConfig()), td_steps(QMIXConfig(n_steps=1)), td_steps(QMIXConfig(td_lambda=0.6))
+    (8, 1, 1)
+    >>> td_steps(QMIXConfig(gamma=0.0))
+    1
+    """
+    if cfg.n_steps is not None:
+        return cfg.n_steps
+    # gamma 0: every n-step return is the one-step reward (and TorchRL's MultiStep refuses it)
+    return 1 if cfg.td_lambda is not None or cfg.gamma == 0 else DEFAULT_TD_STEPS
+
+
 def policy_intermediates(group: str) -> ExcludeTransform:
     """Drops the policy's action values before storage: the loss recomputes them; stored, they would only fill the
     buffer."""
@@ -195,7 +226,7 @@ def team_parts(loss, policy, egreedy, cfg: QLearningConfig, env: EnvBase, group:
     ``("next", "reward") [*B, 1]``, without the policy's intermediate keys, n-step/standardised/cut into sequences
     as the config says; the target updater and the value estimator of ``cfg``."""
     process_batch = Compose(TeamReward(group, reduction="mean", out_key="reward"), policy_intermediates(group),
-                            NStepReturns(cfg.n_steps, cfg.gamma, reward_key="reward"))
+                            NStepReturns(td_steps(cfg), cfg.gamma, reward_key="reward"))
     return value_parts(loss, policy, egreedy, cfg, process_batch, env, "reward", loss_keys)
 
 

@@ -9,7 +9,7 @@ modules here) and :func:`build`.
  'vdn']
 >>> parts = build("qmix", envs.make_env("navigation", num_envs=2, seed=0), hidden_sizes=(16,))
 >>> type(parts.loss).__name__, type(parts.target_updater).__name__, parts.on_policy
-('QMixerLoss', 'SoftUpdate', False)
+('DoubleQMixerLoss', 'SoftUpdate', False)
 """
 
 from __future__ import annotations

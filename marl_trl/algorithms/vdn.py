@@ -1,11 +1,15 @@
 """VDN: value decomposition networks (Sunehag et al. 2017) — ``Q_tot = Σ_i Q_i`` trained on the team reward, TorchRL's
-``QMixerLoss`` with its ``VDNMixer``.
+``QMixerLoss`` with its ``VDNMixer`` (with ``double_q``, the default, our
+:class:`~marl_trl.objectives.DoubleQMixerLoss` subclass of it).
 
 >>> from marl_trl import envs
 >>> from marl_trl.algorithms import build
->>> parts = build("vdn", envs.make_env("navigation", num_envs=2, seed=0), hidden_sizes=(8,))
+>>> env = envs.make_env("navigation", num_envs=2, seed=0)
+>>> parts = build("vdn", env, hidden_sizes=(8,), double_q=False)
 >>> type(parts.loss).__name__, type(parts.loss.mixer_network.module).__name__
 ('QMixerLoss', 'VDNMixer')
+>>> type(build("vdn", env, hidden_sizes=(8,)).loss).__name__
+'DoubleQMixerLoss'
 
 References:
     Sunehag et al., Value-Decomposition Networks for cooperative multi-agent learning, 2017.

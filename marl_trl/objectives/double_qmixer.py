@@ -48,7 +48,9 @@ class DoubleQMixerLoss(QMixerLoss):
     ``QMixerLoss`` itself takes the next action from the target agents.
 
     The rest is ``QMixerLoss``'s: predicted ``Q_tot(s, u)`` of the online networks, the target from the value
-    estimator (TD(0) or TD(λ)) given the next values, ``{"loss": scalar}`` out. Discrete (categorical) actions.
+    estimator (TD(0) or TD(λ)) given the next values, ``{"loss": scalar}`` out, the squared TD error written to the
+    input at the ``priority`` key (``"td_error"``) and a prioritised sample's ``priority_weight`` applied, as
+    ``QMixerLoss`` does. Discrete (categorical) actions.
 
     >>> from marl_trl import envs
     >>> from marl_trl.algorithms import build
@@ -85,4 +87,10 @@ class DoubleQMixerLoss(QMixerLoss):
         predicted = td.get(keys.global_value).squeeze(-1)
         target = self.value_estimator.value_estimate(td, target_params=self._cached_target_params,
                                                      next_value=self.next_values(td)).squeeze(-1)
-        return TensorDict({"loss": distance_loss(predicted, target, self.loss_function).mean()}, [])
+        with torch.no_grad():  # the priority QMixerLoss writes, for a prioritised replay buffer
+            priority = (predicted - target).pow(2).unsqueeze(-1)
+        tensordict.set(keys.priority, priority.to(tensordict.device) if tensordict.device is not None else priority,
+                       inplace=True)
+        loss = self._reduce_loss(distance_loss(predicted, target, self.loss_function), reduction="mean",
+                                 weights=self._maybe_get_priority_weight(tensordict))
+        return TensorDict({"loss": loss}, [])
