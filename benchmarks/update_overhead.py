@@ -30,7 +30,9 @@ import cProfile
 import dataclasses
 import io
 import pstats
+import shlex
 import statistics
+import sys
 import time
 
 import torch
@@ -163,13 +165,12 @@ def main() -> None:
     if args.store:
         add_run("update_overhead", {
             "algorithm": "mappo", "env": "navigation", "env_kwargs": NAVIGATION, "seed": 0, "frames": args.frames,
-            "torch_threads": args.threads, "command": "python benchmarks/update_overhead.py --store",
-            "extra": {"epochs": args.epochs, "minibatch": args.minibatch, "rounds": args.rounds,
-                      **{f"ms_{k}": round(v, 2) for k, v in ms.items()},
-                      "ours_over_sota": round(ms["ours"] / ms["sota"], 3),
-                      **{f"fastest_ms_{k}": round(v, 2) for k, v in fastest.items()},
-                      "fastest_ours_over_sota": round(fastest["ours"] / fastest["sota"], 3),
-                      "round_ms": {k: v[1:] for k, v in times.items()}, "note": args.note}})
+            "torch_threads": args.threads, "command": shlex.join(["python", "benchmarks/update_overhead.py", *sys.argv[1:]]),
+            "epochs": args.epochs, "minibatch": args.minibatch, "rounds": args.rounds,
+            **{f"ms_{k}": round(v, 2) for k, v in ms.items()}, "ours_over_sota": round(ms["ours"] / ms["sota"], 3),
+            **{f"fastest_ms_{k}": round(v, 2) for k, v in fastest.items()},
+            "fastest_ours_over_sota": round(fastest["ours"] / fastest["sota"], 3),
+            "round_ms": {k: v[1:] for k, v in times.items()}, "note": args.note})
 
 
 if __name__ == "__main__":
