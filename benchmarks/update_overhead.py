@@ -165,7 +165,8 @@ def main() -> None:
     if args.store:
         add_run("update_overhead", {
             "algorithm": "mappo", "env": "navigation", "env_kwargs": NAVIGATION, "seed": 0, "frames": args.frames,
-            "torch_threads": args.threads, "command": shlex.join(["python", "benchmarks/update_overhead.py", *sys.argv[1:]]),
+            "torch_threads": args.threads,
+            "command": shlex.join(["python", "benchmarks/update_overhead.py", *sys.argv[1:]]),
             "epochs": args.epochs, "minibatch": args.minibatch, "rounds": args.rounds,
             **{f"ms_{k}": round(v, 2) for k, v in ms.items()}, "ours_over_sota": round(ms["ours"] / ms["sota"], 3),
             **{f"fastest_ms_{k}": round(v, 2) for k, v in fastest.items()},
