@@ -57,7 +57,7 @@ GAMMA = 0.99
 #: the recipe of tests/test_two_step.py (epsilon stays 1: uniformly random actions)
 RECIPE = dict(gamma=GAMMA, lr=3e-3, optimizer="rmsprop", batch_size=256, buffer_size=2 * EPISODES, target_update=25,
               hidden_sizes=(64,), share_params=True, agent_id=True, mixing_embed_dim=8, max_grad_norm=10.0,
-              eps_init=1.0, eps_end=1.0)
+              eps_init=1.0, eps_end=1.0, n_steps=1, double_q=False)  # the papers' TD(0) targets, no double Q
 SUCCESSORS = ("qplex", "qtran", "ow_qmix", "cw_qmix")
 ALGOS = ("qmix", "vdn", "iql", *SUCCESSORS)
 MATRIX_GAMES = {"qtran": {}, "qplex": {}, "climbing": {}, "penalty": {"k": -100.0}}

@@ -26,7 +26,8 @@ UPDATES = 200
 SEEDS = range(10)
 RECIPE = dict(gamma=0.99, lr=3e-3, optimizer="rmsprop", batch_size=256, buffer_size=2 * EPISODES, target_update=25,
               hidden_sizes=(64,), share_params=True, agent_id=True, mixing_embed_dim=8, max_grad_norm=10.0,
-              eps_init=1.0, eps_end=1.0)  # epsilon stays 1: uniformly random actions
+              eps_init=1.0, eps_end=1.0, n_steps=1, double_q=False)  # epsilon stays 1: uniformly random actions;
+# the paper's TD(0) targets without double Q
 
 
 def two_step_greedy_return(name: str, seed: int, updates: int = UPDATES) -> float:
