@@ -71,10 +71,12 @@ def test_env_arguments_given_at_their_defaults_find_the_same_preset():
     assert find_preset("qmix", "navigation", {"observe_agents": True}).name == "qmix-navigation-observe_agents"
     assert find_preset("qmix", "navigation", {"max_steps": 30}) is None
     assert find_preset("qmix", "navigation", {"observe_agents": 0}) is None  # not the bool default
-    # SMAX without a map is 3m (the core's canonical_kwargs): both find the 3m preset, another map none
+    # SMAX without a map is 3m (the core's canonical_kwargs): both find the 3m preset, 2s3z its own, a map
+    # without a preset none
     three = find_preset("qmix", "smax", {"map_name": "3m"})
     assert three is not None and three.name == "qmix-smax-3m" and find_preset("qmix", "smax", {}) is three
-    assert find_preset("qmix", "smax", {"map_name": "2s3z"}) is None
+    assert find_preset("qmix", "smax", {"map_name": "2s3z"}).name == "qmix-smax-2s3z"
+    assert find_preset("qmix", "smax", {"map_name": "5m_vs_6m"}) is None
     assert find_preset("qmix", "smax", {"ally_units": ["m"] * 3, "enemy_units": ["m"] * 3}) is None
 
 
