@@ -1,7 +1,7 @@
 """Value decomposition on matrix games: the QMIX paper's two-step game and QTRAN's non-monotonic matrix game.
 
 Every run trains offline on uniformly random data (epsilon 1, as in the QMIX paper's two-step experiment), with the
-recipe of ``tests/test_two_step.py`` (copied below as :data:`RECIPE`): 1,000 random episodes, a shared 64-unit agent
+recipe of ``tests/test_two_step.py`` (:data:`RECIPE`, which that test imports): 1,000 random episodes, a shared 64-unit agent
 network with a one-hot agent id, ``QMixer(mixing_embed_dim=8)``, TD(0) with gamma 0.99, RMSprop lr 3e-3, batch 256,
 hard target copy every 25 updates. Then it reports, per seed, the greedy policy's joint action and return, and the
 learnt ``Q_tot`` over every joint action, computed as ``QMixerLoss`` computes it: the agent Q-network on the
@@ -54,7 +54,7 @@ from marl_trl.trainer.offline import fit_offline, uniform_data
 GROUP = "agents"
 EPISODES = 1_000
 GAMMA = 0.99
-#: the recipe of tests/test_two_step.py (epsilon stays 1: uniformly random actions)
+#: the two-step recipe, which tests/test_two_step.py imports (epsilon stays 1: uniformly random actions)
 RECIPE = dict(gamma=GAMMA, lr=3e-3, optimizer="rmsprop", batch_size=256, buffer_size=2 * EPISODES, target_update=25,
               hidden_sizes=(64,), share_params=True, agent_id=True, mixing_embed_dim=8, max_grad_norm=10.0,
               eps_init=1.0, eps_end=1.0, n_steps=1, double_q=False)  # the papers' TD(0) targets, no double Q

@@ -14,6 +14,9 @@ for QMIX at 150 and at 200 updates, 28 of 30 at 100.
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -21,13 +24,11 @@ from marl_trl import envs
 from marl_trl.algorithms import build, config_fields
 from marl_trl.trainer.offline import fit_offline, uniform_data
 
-EPISODES = 1_000
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from matrix_games import EPISODES, RECIPE  # noqa: E402  # the recipe the benchmark runs, one copy
+
 UPDATES = 200
 SEEDS = range(10)
-RECIPE = dict(gamma=0.99, lr=3e-3, optimizer="rmsprop", batch_size=256, buffer_size=2 * EPISODES, target_update=25,
-              hidden_sizes=(64,), share_params=True, agent_id=True, mixing_embed_dim=8, max_grad_norm=10.0,
-              eps_init=1.0, eps_end=1.0, n_steps=1, double_q=False)  # epsilon stays 1: uniformly random actions;
-# the paper's TD(0) targets without double Q
 
 
 def two_step_greedy_return(name: str, seed: int, updates: int = UPDATES) -> float:
