@@ -1,10 +1,10 @@
 """Value decomposition on matrix games: the QMIX paper's two-step game and QTRAN's non-monotonic matrix game.
 
 Every run trains offline on uniformly random data (epsilon 1, as in the QMIX paper's two-step experiment), with the
-recipe of ``tests/test_two_step.py`` (:data:`RECIPE`, which that test imports): 1,000 random episodes, a shared 64-unit agent
-network with a one-hot agent id, ``QMixer(mixing_embed_dim=8)``, TD(0) with gamma 0.99, RMSprop lr 3e-3, batch 256,
-hard target copy every 25 updates. Then it reports, per seed, the greedy policy's joint action and return, and the
-learnt ``Q_tot`` over every joint action, computed as ``QMixerLoss`` computes it: the agent Q-network on the
+recipe of ``tests/test_two_step.py`` (:data:`RECIPE`, which that test imports): 1,000 random episodes, a shared
+64-unit agent network with a one-hot agent id, ``QMixer(mixing_embed_dim=8)``, TD(0) with gamma 0.99, RMSprop lr 3e-3,
+batch 256, hard target copy every 25 updates. Then it reports, per seed, the greedy policy's joint action and return,
+and the learnt ``Q_tot`` over every joint action, computed as ``QMixerLoss`` computes it: the agent Q-network on the
 observations, the chosen action's ``Q_i`` gathered, and the mixer (with the state, for QMIX) on top.
 
 1. Two-step game (Rashid et al. 2018, Fig. 3 / Table 2): QMIX should play the optimum (return 8) and learn
