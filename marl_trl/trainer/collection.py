@@ -226,12 +226,19 @@ class Collection:
                 if self.backend == "ray" and batch.ndim == 3:  # [workers, rows, T] -> [rows, T]
                     batch = batch.flatten(0, 1)
                 yield batch
+                if self.worker_errors():  # a worker died while the learner used this batch
+                    break
         except RuntimeError as exc:
-            errors = self.worker_errors()
-            if errors:
-                w, text = errors[0]
-                raise RuntimeError(f"collector worker {w} ({self.backend}) failed with {text}") from exc
+            self._raise_worker_error(exc)
             raise
+        self._raise_worker_error()
+
+    def _raise_worker_error(self, cause: BaseException | None = None) -> None:
+        """Raise the first worker's own error, if a worker wrote one."""
+        errors = self.worker_errors()
+        if errors:
+            w, text = errors[0]
+            raise RuntimeError(f"collector worker {w} ({self.backend}) failed with {text}") from cause
 
     def worker_errors(self) -> list[tuple[int, str]]:
         """``(worker, traceback)`` of every worker whose env raised, as the workers wrote them."""
@@ -247,6 +254,10 @@ class Collection:
         """Send ``policy``'s parameters and buffers to every collecting copy (a no-op for a shared policy)."""
         self.version += 1
         if self.shared:
+            return
+        if self.worker_errors():
+            # a dead worker never acknowledges weights: TorchRL's sender would wait WEIGHT_SYNC_TIMEOUT (60 s) for
+            # it; nothing is sent, and the next batch raises the worker's own error (after this one's checkpoint)
             return
         weights = TensorDict.from_module(policy).data
         if self.learner_device.type != "cpu":
