@@ -53,6 +53,9 @@ def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, bas
            "last_logs": {k: round(v, 4) for k, v in r.history[-1].items() if isinstance(v, float)},
            "curve": [round(h["eval/normalized_score"], 3) for h in r.history if "eval/normalized_score" in h],
            **{f"heldout_{k}": v for k, v in (r.heldout or {}).items() if k in ("random", "oracle")}}
+    if not out["curve"]:  # an env without an oracle (LBF, SMAX): the periodic evaluations' mean returns
+        out["curve_return"] = [[h["frames"], round(h["eval/episode_return"], 4)] for h in r.history
+                               if "eval/episode_return" in h]
     if os.environ.get("RUN_NOTE"):  # the load the run shared the machine with, in words
         out["note"] = os.environ["RUN_NOTE"]
     if r.heldout and r.normalized_score is None:  # an env scored by its own metric (SMAX: the share of battles won)
