@@ -7,6 +7,9 @@ else ran on the machine (stored as the row's ``note``).
 
     TORCH_THREADS=2 python benchmarks/preset_variants.py mappo-navigation-observe_agents mb2400 \\
         '{"minibatch_size": 2400}' 0
+
+Once the preset ships a variant's settings, ``--adopt PRESET LABEL`` makes that variant's rows the preset's runs
+(:func:`results_store.adopt`: refused unless each row ran the preset as it ships now).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import results_store
 from value_targets_navigation import main
 
 from marl_trl.presets import get_preset
@@ -21,6 +25,11 @@ from marl_trl.presets import get_preset
 OUT = Path(__file__).resolve().parent / "results" / "preset_variants.jsonl"
 
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["--adopt"] and len(sys.argv) == 4:
+        adopted = results_store.adopt_in_store(*sys.argv[2:])
+        print(f"{len(adopted)} rows of {sys.argv[3]} are now runs of {sys.argv[2]} (seeds "
+              f"{sorted(r['seed'] for r in adopted)})")
+        sys.exit(0)
     if len(sys.argv) not in (4, 5):
         sys.exit(__doc__)
     name, label, config, *seed = sys.argv[1:]

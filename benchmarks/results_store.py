@@ -282,6 +282,39 @@ def add(new: list[dict], path: Path = STORE, key: Iterable[str] = DEFAULT_KEY) -
     return added
 
 
+def adopt(rows: list[dict], preset: str, label: str, benchmark: str = "preset_variants") -> list[dict]:
+    """Make the current ``benchmark`` rows of variant ``label`` of ``preset`` that preset's runs, once the preset
+    ships the variant's settings: each becomes a run of ``preset`` (``extra["base_preset"]`` dropped) and
+    supersedes the preset's current row of its seed. Raises a ``ValueError`` when there are none, or when one of
+    them did not run the preset as it ships now (:func:`measures_preset`). Returns the adopted rows."""
+    mine = [r for r in current(rows, benchmark)
+            if r["extra"].get("base_preset") == preset and r["extra"].get("label") == label]
+    if not mine:
+        raise ValueError(f"no current {benchmark} row of preset {preset!r} with label {label!r}.")
+    for r in mine:
+        if not measures_preset(preset, r["extra"].get("kw") or {}, r["frames"]):
+            raise ValueError(f"the {label!r} row of seed {r['seed']} ran {r['extra'].get('kw')} for {r['frames']} "
+                             f"frames, which is not preset {preset!r} as it ships now: change the preset first.")
+    seeds = {r["seed"] for r in mine}
+    for r in rows:
+        if r["current"] and r["preset"] == preset and r["seed"] in seeds:
+            r["current"] = False
+    for r in mine:
+        r["preset"] = preset
+        r["extra"].pop("base_preset")
+    return mine
+
+
+def adopt_in_store(preset: str, label: str, path: Path = STORE) -> list[dict]:
+    """:func:`adopt` on the store at ``path``, under its lock; returns the adopted rows."""
+    path = Path(path)
+    with _locked(path):
+        rows = read(path)
+        adopted = adopt(rows, preset, label)
+        write(rows, path)
+    return adopted
+
+
 def current(rows: list[dict], benchmark: str | None = None) -> list[dict]:
     """The current rows (of ``benchmark``)."""
     return [r for r in rows if r["current"] and benchmark in (None, r["benchmark"])]

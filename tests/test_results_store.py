@@ -175,6 +175,29 @@ def test_a_variant_measures_its_preset_only_with_the_presets_own_settings():
     assert json.loads(results_store.dumps(results_store.make_row("x", {"seed": 1}, live=False)))["seed"] == 1
 
 
+def test_adopting_a_variant_makes_its_rows_the_presets_runs_only_when_the_preset_ships_its_settings(tmp_path):
+    p = next(p for p in PRESETS if p.name == "masac-navigation-continuous-observe_agents")
+    frames = p.settings["total_frames"]
+    path = tmp_path / "store.jsonl"
+    for seed in (0, 1):
+        results_io.add_run("presets", {"seed": seed, "score": 0.1, "frames": frames}, preset=p.name, out=tmp_path)
+    for label, kw in (("same", {"updates_per_batch": p.settings["updates_per_batch"]}),
+                      ("other", {"updates_per_batch": 99})):
+        results_io.add_run("preset_variants", {"preset": p.name, "label": label, "kw": kw, "seed": 0, "score": 0.3,
+                                               "frames": frames}, out=tmp_path)
+    with pytest.raises(ValueError, match="not preset"):
+        results_store.adopt_in_store(p.name, "other", path)
+    with pytest.raises(ValueError, match="no current"):
+        results_store.adopt_in_store(p.name, "missing", path)
+    assert [r["seed"] for r in results_store.adopt_in_store(p.name, "same", path)] == [0]
+    rows = results_store.read(path)
+    mine = sorted(((r["benchmark"], r["seed"], r["score"]) for r in results_store.current(rows)
+                   if r["preset"] == p.name), key=str)
+    assert mine == [("preset_variants", 0, 0.3), ("presets", 1, 0.1)]  # seed 0's preset run is superseded
+    other = next(r for r in rows if r["extra"].get("label") == "other")
+    assert other["current"] and other["preset"] is None and other["extra"]["base_preset"] == p.name
+
+
 def test_the_gallery_page_is_generated_from_the_store():
     import preset_gifs
 
