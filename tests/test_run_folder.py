@@ -8,12 +8,14 @@ import os
 import re
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
 import marl_trl
 from marl_trl.config import field_docs
+from marl_trl.trainer import runfolder
 from marl_trl.trainer.training import TIMING_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,6 +46,26 @@ def test_a_run_without_log_dir_keeps_its_folder_with_config_checkpoint_curve_and
     assert config["overrides"]["batch_size"] == 16 and config["versions"]["torch"] and config["torch_threads"] >= 1
     saved = json.loads((folder / "result.json").read_text())
     assert saved["eval_return"] == result.eval_return and saved["heldout"]["random"] == result.heldout["random"]
+
+
+def test_runs_started_in_the_same_second_never_share_a_folder(monkeypatch):
+    # the default name has one-second resolution: fix the clock so three runs (and eight racing claims) collide
+    monkeypatch.setattr(runfolder, "run_dir_name", lambda algorithm, env, seed: f"{algorithm}-{env}-fixed-seed{seed}")
+    folders = [Path(marl_trl.train("vdn", env="navigation", seed=1, **TINY).log_dir) for _ in range(3)]
+    assert [f.name for f in folders] == ["vdn-navigation-fixed-seed1", "vdn-navigation-fixed-seed1-2",
+                                         "vdn-navigation-fixed-seed1-3"]
+    assert all({"config.json", "checkpoint.pt", "result.json"} <= set(os.listdir(f)) for f in folders)
+    base = Path(os.environ["MARL_TRL_RUNS"]) / "race"
+    with ThreadPoolExecutor(8) as pool:
+        claimed = list(pool.map(lambda _: runfolder.claim_run_dir(base), range(8)))
+    assert len(set(claimed)) == 8 and all(p.is_dir() and p.name.startswith("race") for p in claimed)
+
+
+def test_a_run_refused_while_it_is_built_leaves_no_folder():
+    before = set(os.listdir(os.environ["MARL_TRL_RUNS"]))
+    with pytest.raises(ValueError):
+        marl_trl.train("qmix", env="simple_tag", **TINY)  # mixed groups: the mixer refuses before training
+    assert set(os.listdir(os.environ["MARL_TRL_RUNS"])) == before
 
 
 def test_log_dir_false_keeps_nothing():

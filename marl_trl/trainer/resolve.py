@@ -60,6 +60,7 @@ class ResolvedRun:
 
     overrides: dict = dataclasses.field(default_factory=dict)  # the config fields the caller set
     rounded_batch: tuple[int, int] | None = None  # (asked, used) frames_per_batch, rounded to whole env steps
+    new_log_dir: bool = False  # settings.log_dir is the default name, to be claimed (runfolder.claim_run_dir)
 
     def messages(self) -> list[str]:
         """What the user is told once, before training: the preset applied and what the caller set over it (its
@@ -106,7 +107,8 @@ def resolve_run(algorithm: str | Mapping, env, run: RunConfig | None = None, ove
         max_episode_steps = max_episode_steps or ckpt.get("max_episode_steps")
         log_dir = log_dir if log_dir is not None else str(Path(run.resume).parent)
     env = "navigation" if env is None else env
-    if log_dir is None:
+    new_log_dir = log_dir is None
+    if new_log_dir:
         log_dir = str(default_run_dir(name, env if isinstance(env, str) else type(env).__name__.lower(), seed))
     elif log_dir is False:
         log_dir = None
@@ -132,7 +134,8 @@ def resolve_run(algorithm: str | Mapping, env, run: RunConfig | None = None, ove
         seed=seed, num_envs=num_envs, env_kwargs=env_kwargs, max_episode_steps=max_episode_steps, log_dir=log_dir,
         total_frames=math.ceil(total_frames / cfg.frames_per_batch) * cfg.frames_per_batch, keep_best=keep_best,
         eval_every=run.eval_every or preset_settings.get("eval_every"))
-    return ResolvedRun(name, plan, cfg, env, settings, total_frames, chosen, ckpt, overrides, rounded_batch)
+    return ResolvedRun(name, plan, cfg, env, settings, total_frames, chosen, ckpt, overrides, rounded_batch,
+                       new_log_dir)
 
 
 def _given_config(name: str, config: Any, plan: dict, overrides: dict) -> Any:

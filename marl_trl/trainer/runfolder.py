@@ -29,8 +29,8 @@ import torch
 
 from ..checkpoint import config_dict
 
-__all__ = ["CONFIG_FILE", "FORMAT", "RESULT_FILE", "cpu_model", "default_run_dir", "environment_record", "plain",
-           "read_run_config", "run_dir_name", "write_json", "write_run_config"]
+__all__ = ["CONFIG_FILE", "FORMAT", "RESULT_FILE", "claim_run_dir", "cpu_model", "default_run_dir",
+           "environment_record", "plain", "read_run_config", "run_dir_name", "write_json", "write_run_config"]
 
 CONFIG_FILE, RESULT_FILE = "config.json", "result.json"
 #: the tag of a run's ``config.json``
@@ -44,15 +44,22 @@ def run_dir_name(algorithm: str, env: str, seed: int, stamp: str | None = None) 
 
 
 def default_run_dir(algorithm: str, env: str, seed: int) -> Path:
-    """A new folder path under ``$MARL_TRL_RUNS`` (default ``runs``) for this run; a name already taken (two runs
-    in the same second) gets ``-2``, ``-3``, ..."""
-    root = Path(os.environ.get("MARL_TRL_RUNS", "runs"))
-    base = root / run_dir_name(algorithm, env, seed)
-    path, n = base, 1
-    while path.exists():
-        n += 1
-        path = base.with_name(f"{base.name}-{n}")
-    return path
+    """The folder a run without ``log_dir=`` would take under ``$MARL_TRL_RUNS`` (default ``runs``); the run takes
+    it with :func:`claim_run_dir` once it is built."""
+    return Path(os.environ.get("MARL_TRL_RUNS", "runs")) / run_dir_name(algorithm, env, seed)
+
+
+def claim_run_dir(path: Path) -> Path:
+    """Create ``path`` for a new run, atomically: a name another run already holds (two runs started in the same
+    second, e.g. a sweep's seeds side by side) gets ``-2``, ``-3``, ... so no two runs share a folder."""
+    candidate, n = path, 1
+    while True:
+        try:
+            candidate.mkdir(parents=True, exist_ok=False)
+            return candidate
+        except FileExistsError:
+            n += 1
+            candidate = path.with_name(f"{path.name}-{n}")
 
 
 def plain(value: Any) -> Any:
@@ -118,7 +125,7 @@ def environment_record() -> dict:
 
 def write_json(path: Path, data: dict) -> Path:
     """``data`` as indented JSON at ``path``, written atomically."""
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # one per process: writers never share it
     tmp.write_text(json.dumps(plain(data), indent=2) + "\n")
     os.replace(tmp, path)
     return path

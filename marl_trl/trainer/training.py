@@ -47,7 +47,7 @@ from .loop import Loop, make_loop
 from .reporting import close_logger, log_scalars, plot_learning_curve, quiet_torchrl, show_progress
 from .resolve import replay_settings, resolve_env, resolve_run
 from .run_report import CURVE_FILE, write_report
-from .runfolder import CONFIG_FILE, RESULT_FILE, write_json, write_run_config
+from .runfolder import CONFIG_FILE, RESULT_FILE, claim_run_dir, write_json, write_run_config
 from .settings import RunConfig, split_overrides
 from .state import RunState
 from .updates import (
@@ -180,6 +180,8 @@ def train(algorithm: str | Mapping[str, PlanEntry] | None = None,
                      s.num_envs, buffer=buffer, max_episode_steps=s.max_episode_steps,
                      best=BestPolicy() if s.keep_best else None, save_replay=s.save_replay)
     notes = state.restore(r.checkpoint, s.resume) if r.checkpoint is not None else []
+    if r.new_log_dir:  # taken only now, so a run refused while it was built leaves no folder behind
+        s = s.replace(log_dir=str(claim_run_dir(Path(s.log_dir))))
     loop = make_loop(state, s, learner_device, preset=r.preset)
     if loop.log_path is not None:  # before training: a killed run's folder says what it was
         write_run_config(loop.log_path / CONFIG_FILE, algorithm=name, config=cfg, settings=s, env_name=env_name,
