@@ -76,6 +76,39 @@ def test_unroll_restarts_from_the_stored_state_where_asked():
         torch.testing.assert_close(hs[:, t], state)
 
 
+@pytest.mark.parametrize("share_params", [True, False])
+@pytest.mark.parametrize("rate", [0.0, 0.2, 1.0])
+def test_unroll_equals_the_step_by_step_recurrence_at_random_restarts(share_params, rate):
+    # shared parameters unroll on torch's fused GRU, per-agent ones in a loop: both must be forward() step by step
+    torch.manual_seed(int(rate * 10) + share_params)
+    net = MultiAgentGRU(3, 4, n_agents=3, hidden_size=6, share_params=share_params)
+    x, h = torch.randn(2, 5, 7, 3, 3), torch.randn(2, 5, 7, 3, 6)  # two batch dims, 7 steps
+    restart = torch.rand(2, 5, 7) < rate
+    out, hs = net.unroll(x, h, restart)
+    state = h[..., 0, :, :]
+    for t in range(7):
+        if t > 0:
+            state = torch.where(restart[..., t, None, None], h[..., t, :, :], state)
+        o, state = net(x[..., t, :, :], state)
+        torch.testing.assert_close(out[..., t, :, :], o)
+        torch.testing.assert_close(hs[..., t, :, :], state)
+
+
+def test_fused_unroll_gradients_equal_the_loops():
+    torch.manual_seed(3)
+    shared = MultiAgentGRU(3, 4, n_agents=2, hidden_size=6)
+    looped = MultiAgentGRU(3, 4, n_agents=2, hidden_size=6, share_params=False)  # same weights for each agent
+    with torch.no_grad():
+        for name, p in shared.named_parameters():
+            getattr(looped, name).copy_(p.expand_as(getattr(looped, name)))
+    x, h, restart = torch.randn(8, 9, 2, 3), torch.randn(8, 9, 2, 6), torch.rand(8, 9) < 0.3
+    grads = [torch.autograd.grad(net.unroll(x, h, restart)[0].square().sum(), list(net.parameters()))
+             for net in (shared, looped)]
+    for g_shared, g_loop in zip(*grads):
+        torch.testing.assert_close(g_shared, g_loop.sum(0, keepdim=True), rtol=1e-4, atol=1e-5)
+    assert "_gru_template" not in dict(shared.named_modules()) and len(shared.state_dict()) == 8
+
+
 def test_per_agent_parameters_differ_and_shared_ones_do_not():
     x, h = torch.ones(1, 2, 3), torch.zeros(1, 2, 4)
     shared = MultiAgentGRU(3, 2, n_agents=2, hidden_size=4, agent_id=False)(x, h)[0]
