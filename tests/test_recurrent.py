@@ -79,7 +79,7 @@ def test_unroll_restarts_from_the_stored_state_where_asked():
 @pytest.mark.parametrize("share_params", [True, False])
 @pytest.mark.parametrize("rate", [0.0, 0.2, 1.0])
 def test_unroll_equals_the_step_by_step_recurrence_at_random_restarts(share_params, rate):
-    # shared parameters unroll on torch's fused GRU, per-agent ones in a loop: both must be forward() step by step
+    # the unroll (the input layer for every step at once, then the recurrence) must be forward() step by step
     torch.manual_seed(int(rate * 10) + share_params)
     net = MultiAgentGRU(3, 4, n_agents=3, hidden_size=6, share_params=share_params)
     x, h = torch.randn(2, 5, 7, 3, 3), torch.randn(2, 5, 7, 3, 6)  # two batch dims, 7 steps
@@ -94,7 +94,7 @@ def test_unroll_equals_the_step_by_step_recurrence_at_random_restarts(share_para
         torch.testing.assert_close(hs[..., t, :, :], state)
 
 
-def test_fused_unroll_gradients_equal_the_loops():
+def test_shared_parameters_get_the_summed_gradients_of_per_agent_copies():
     torch.manual_seed(3)
     shared = MultiAgentGRU(3, 4, n_agents=2, hidden_size=6)
     looped = MultiAgentGRU(3, 4, n_agents=2, hidden_size=6, share_params=False)  # same weights for each agent
@@ -106,7 +106,6 @@ def test_fused_unroll_gradients_equal_the_loops():
              for net in (shared, looped)]
     for g_shared, g_loop in zip(*grads):
         torch.testing.assert_close(g_shared, g_loop.sum(0, keepdim=True), rtol=1e-4, atol=1e-5)
-    assert "_gru_template" not in dict(shared.named_modules()) and len(shared.state_dict()) == 8
 
 
 def test_per_agent_parameters_differ_and_shared_ones_do_not():

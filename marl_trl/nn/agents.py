@@ -217,9 +217,8 @@ class MultiAgentGRU(nn.Module):
             return F.linear(x, w[0], b[0])
         return torch.einsum("...ni,noi->...no", x, w) + b
 
-    def _cell(self, gi: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-        """One GRU step from the input's gate pre-activations ``gi`` (``_linear(x, w_ih, b_ih)``) and the state."""
-        gh = self._linear(h, self.w_hh, self.b_hh)
+    def _cell(self, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        gi, gh = self._linear(x, self.w_ih, self.b_ih), self._linear(h, self.w_hh, self.b_hh)
         i_r, i_z, i_n = gi.chunk(3, -1)
         h_r, h_z, h_n = gh.chunk(3, -1)
         r, z = torch.sigmoid(i_r + h_r), torch.sigmoid(i_z + h_z)
@@ -234,64 +233,20 @@ class MultiAgentGRU(nn.Module):
         return self.activation(self._linear(self.id(x) if self.id is not None else x, self.w_in, self.b_in))
 
     def forward(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self._cell(self._linear(self._encode(x), self.w_ih, self.b_ih), h)
+        h = self._cell(self._encode(x), h)
         return self._linear(h, self.w_out, self.b_out), h
 
     def unroll(self, x: torch.Tensor, h: torch.Tensor,
                restart: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         e = self._encode(x)  # [*B, T, n, H]: the input layer for every step at once
-        if self.share_params:  # one parameter set: torch's fused GRU over each episode segment (no Python loop)
-            hs = self._unroll_fused(e, h, restart)
-        else:
-            gi, state, states = self._linear(e, self.w_ih, self.b_ih), h[..., 0, :, :], []  # gi: all steps at once
-            for t in range(x.shape[-3]):
-                if restart is not None and t > 0:
-                    state = torch.where(restart[..., t, None, None], h[..., t, :, :], state)
-                state = self._cell(gi[..., t, :, :], state)
-                states.append(state)
-            hs = torch.stack(states, -3)
+        state, states = h[..., 0, :, :], []
+        for t in range(x.shape[-3]):
+            if restart is not None and t > 0:
+                state = torch.where(restart[..., t, None, None], h[..., t, :, :], state)
+            state = self._cell(e[..., t, :, :], state)
+            states.append(state)
+        hs = torch.stack(states, -3)
         return self._linear(hs, self.w_out, self.b_out), hs
-
-    def _unroll_fused(self, e: torch.Tensor, h: torch.Tensor, restart: torch.Tensor | None) -> torch.Tensor:
-        """The states of :meth:`unroll` for shared parameters from the encoded inputs ``e``: every run of steps
-        between restarts is one sequence of ``torch.nn.GRU`` (packed, so padding costs nothing), started from the
-        stored state at its first step."""
-        *lead, T, n, hs_ = e.shape
-        e, h = e.reshape(-1, T, n, hs_), h.reshape(-1, T, n, hs_)
-        N = e.shape[0]
-        starts = torch.zeros(N, T, dtype=torch.bool, device=e.device)
-        starts[:, 0] = True
-        if restart is not None:
-            starts[:, 1:] = restart.reshape(N, T)[:, 1:]
-        flat_start = starts.reshape(-1)
-        seg = torch.cumsum(flat_start, 0) - 1  # [N*T]: the segment each step belongs to
-        first = flat_start.nonzero().squeeze(-1)  # [S]: the flat index where each segment begins
-        pos = torch.arange(N * T, device=e.device) - first[seg]  # the step's place in its segment
-        lengths = torch.bincount(seg, minlength=first.numel())
-        S, L = first.numel(), int(lengths.max())
-        padded = e.new_zeros(S, L, n, hs_)
-        padded[seg, pos] = e.reshape(N * T, n, hs_)
-        seqs = padded.transpose(1, 2).reshape(S * n, L, hs_)  # [S*n, L, H], one sequence per segment and agent
-        h0 = h.reshape(N * T, n, hs_)[first].reshape(1, S * n, hs_)
-        packed = nn.utils.rnn.pack_padded_sequence(seqs, lengths.repeat_interleave(n).cpu(), batch_first=True,
-                                                   enforce_sorted=False)
-        out, _ = torch.func.functional_call(self._template(), self._gru_params(), (packed, h0))
-        out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=L)  # [S*n, L, H]
-        out = out.reshape(S, n, L, hs_).transpose(1, 2)[seg, pos]  # [N*T, n, H]
-        return out.reshape(*lead, T, n, hs_)
-
-    def _gru_params(self) -> dict[str, torch.Tensor]:
-        """This network's (shared) GRU weights under ``torch.nn.GRU``'s names (the same gate order: r, z, n)."""
-        return {"weight_ih_l0": self.w_ih[0], "weight_hh_l0": self.w_hh[0], "bias_ih_l0": self.b_ih[0],
-                "bias_hh_l0": self.b_hh[0]}
-
-    def _template(self) -> nn.GRU:
-        """A ``torch.nn.GRU`` whose own weights are never used (``functional_call`` supplies ours); kept outside the
-        module's parameters and state dict."""
-        template = self.__dict__.get("_gru_template")
-        if template is None:
-            template = self.__dict__["_gru_template"] = nn.GRU(self.hidden_size, self.hidden_size, batch_first=True)
-        return template
 
     @torch.no_grad()
     def scale_last_layer(self, gain: float) -> None:
