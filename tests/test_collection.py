@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import os
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -19,7 +21,8 @@ from marl_trl.algorithms import build, default_config
 from marl_trl.checkpoint import load_checkpoint
 from marl_trl.compat import torchrl_version
 from marl_trl.evaluation.episodes import RunningReturns
-from marl_trl.trainer.collection import WORKER_KEY, WorkerEnv, WorkerReturns, check_backend, make_collection
+from marl_trl.trainer.collection import WORKER_KEY, Collection, WorkerEnv, WorkerReturns, check_backend, make_collection
+from marl_trl.trainer.collection import _ReportingEnv as ReportingEnv
 from marl_trl.trainer.training import TIMING_KEYS
 
 #: multi-process and Ray runs are bounded in time: a hang fails the test instead of the CI job
@@ -244,6 +247,21 @@ class _Explode(Transform):
 
 def _exploding_env():
     return TransformedEnv(envs.make_env("navigation", num_envs=8), _Explode())
+
+
+def test_a_worker_error_is_read_only_once_written_whole(tmp_path):
+    # the learner polls the folder while a worker may be writing: a half-written report must not be read as the error
+    collection = Collection("multiasync", None, shared=False, learner_device="cpu", error_dir=str(tmp_path))
+    (tmp_path / "worker1.txt.tmp").write_text("RuntimeErr")  # worker 1 still writing
+    assert collection.worker_errors() == []
+    reporter = SimpleNamespace(error_file=str(tmp_path / "worker0.txt"))
+    try:
+        raise RuntimeError("the simulator exploded")
+    except RuntimeError as exc:
+        ReportingEnv._report(reporter, exc)
+    (worker, text), = collection.worker_errors()
+    assert worker == 0 and text.startswith("RuntimeError: the simulator exploded\n\nTraceback")
+    assert sorted(os.listdir(tmp_path)) == ["worker0.txt", "worker1.txt.tmp"]  # renamed into place, no tmp left
 
 
 @pytest.mark.parametrize("collector", ["multisync", "multiasync"])

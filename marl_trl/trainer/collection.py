@@ -184,9 +184,11 @@ class _ReportingEnv(TransformedEnv):
     error_file: str | None = None
 
     def _report(self, exc: BaseException) -> None:
-        if self.error_file is not None:
-            with open(self.error_file, "w") as f:
+        if self.error_file is not None:  # written whole, then renamed: the learner never reads a half-written file
+            tmp = self.error_file + ".tmp"
+            with open(tmp, "w") as f:
                 f.write(f"{type(exc).__name__}: {exc}\n\n" + "".join(traceback.format_exception(exc)))
+            os.replace(tmp, self.error_file)
 
     def _step(self, tensordict):
         try:
@@ -245,7 +247,7 @@ class Collection:
         if self.error_dir is None or not os.path.isdir(self.error_dir):
             return []
         out = []
-        for name in sorted(os.listdir(self.error_dir)):
+        for name in sorted(n for n in os.listdir(self.error_dir) if n.endswith(".txt")):  # not a .tmp in writing
             with open(os.path.join(self.error_dir, name)) as f:
                 out.append((int(name[len("worker"):-len(".txt")]), f.read()))
         return out
