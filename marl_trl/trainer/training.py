@@ -13,7 +13,7 @@ schedule, a greedy evaluation every ``eval_every`` frames on a separate env, log
 >>> import marl_trl
 >>> result = marl_trl.train("vdn", env="two_step", total_frames=256, num_envs=16, frames_per_batch=128,
 ...                         batch_size=32, buffer_size=256, updates_per_batch=2, eval_episodes=16,
-...                         progress=False)
+...                         progress=False, log_dir=False)  # log_dir=False: no run folder under runs/
 >>> [h["frames"] for h in result.history]
 [128, 256]
 """
