@@ -51,6 +51,7 @@ from ..compat import shared_mem_scheme
 from ..environments import cap_episodes, make_env
 from ..evaluation.episodes import RunningReturns
 from ..nn.recurrent import recurrent_env, recurrent_modules
+from .runfolder import write_text_atomic
 from .settings import BACKENDS
 
 __all__ = ["BACKENDS", "WORKER_KEY", "Collection", "WorkerEnv", "WorkerReturns", "WorkerStamp", "check_backend",
@@ -184,11 +185,9 @@ class _ReportingEnv(TransformedEnv):
     error_file: str | None = None
 
     def _report(self, exc: BaseException) -> None:
-        if self.error_file is not None:  # written whole, then renamed: the learner never reads a half-written file
-            tmp = self.error_file + ".tmp"
-            with open(tmp, "w") as f:
-                f.write(f"{type(exc).__name__}: {exc}\n\n" + "".join(traceback.format_exception(exc)))
-            os.replace(tmp, self.error_file)
+        if self.error_file is not None:  # atomically: the learner never reads a half-written report
+            write_text_atomic(self.error_file,
+                              f"{type(exc).__name__}: {exc}\n\n" + "".join(traceback.format_exception(exc)))
 
     def _step(self, tensordict):
         try:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from ..algorithms import get_spec
 from ..config import field_docs
-from .runfolder import CONFIG_FILE, RESULT_FILE, plain, read_run_config
+from .runfolder import CONFIG_FILE, RESULT_FILE, plain, read_run_config, write_text_atomic
 from .settings import RunConfig
 
 __all__ = ["CURVE_FILE", "REPORT_FILE", "report_markdown", "write_report"]
@@ -53,11 +53,7 @@ def write_report(run_dir: str | os.PathLike) -> Path:
         raise ValueError(f"{run_dir / RESULT_FILE} is not valid JSON ({exc}).") from None
     if not isinstance(result, dict) or "heldout" not in result:
         raise ValueError(f"{run_dir / RESULT_FILE} is not a marl-trl result (no 'heldout' entry).")
-    path = run_dir / REPORT_FILE
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(report_markdown(config, result, run_dir))
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(run_dir / REPORT_FILE, report_markdown(config, result, run_dir))
 
 
 def report_markdown(config: dict, result: dict, run_dir: Path) -> str:

@@ -30,7 +30,8 @@ import torch
 from ..checkpoint import config_dict
 
 __all__ = ["CONFIG_FILE", "FORMAT", "RESULT_FILE", "claim_run_dir", "cpu_model", "default_run_dir",
-           "environment_record", "plain", "read_run_config", "run_dir_name", "write_json", "write_run_config"]
+           "environment_record", "plain", "read_run_config", "run_dir_name", "write_json", "write_run_config",
+           "write_text_atomic"]
 
 CONFIG_FILE, RESULT_FILE = "config.json", "result.json"
 #: the tag of a run's ``config.json``
@@ -123,12 +124,19 @@ def environment_record() -> dict:
             "date": datetime.datetime.now().isoformat(timespec="seconds")}
 
 
-def write_json(path: Path, data: dict) -> Path:
-    """``data`` as indented JSON at ``path``, written atomically."""
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # one per process: writers never share it
-    tmp.write_text(json.dumps(plain(data), indent=2) + "\n")
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """``text`` at ``path``, written whole to a temporary file of this process and renamed into place: a reader (or
+    another writer) never sees half a file."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
     os.replace(tmp, path)
     return path
+
+
+def write_json(path: Path, data: dict) -> Path:
+    """``data`` as indented JSON at ``path``, written atomically."""
+    return write_text_atomic(path, json.dumps(plain(data), indent=2) + "\n")
 
 
 def write_run_config(path: Path, *, algorithm: str, config: Any, settings: Any, env_name: str | None, env: Any,
