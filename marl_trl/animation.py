@@ -32,7 +32,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from .algorithms.export import POLICY_FORMAT, load_policy
 from .algorithms.registry import policy_from_checkpoint
-from .checkpoint import load_checkpoint, run_checkpoint
+from .checkpoint import atomic_file, load_checkpoint, run_checkpoint
 from .environments import DEFAULT_MAX_EPISODE_STEPS, MultiAgentCoreEnv, episode_limit, innermost, make_env
 from .envs import BatchedCore, core_class, list_envs
 from .evaluation.baselines import make_policy
@@ -103,12 +103,8 @@ def render(policy_or_checkpoint: TensorDictModuleBase | str | os.PathLike, env: 
     for frames in shown:  # one episode after the other, its last frame held
         images += frames
         durations += [round(1000 / fps)] * (len(frames) - 1) + [max(round(1000 / fps), HOLD_MS)]
-    tmp = path.with_name(path.name + ".tmp")  # written whole, then renamed: never half a GIF at ``path``
-    try:
+    with atomic_file(path) as tmp:  # written whole, then renamed: never half a GIF at ``path``
         images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=durations, loop=0)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

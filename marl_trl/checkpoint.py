@@ -20,6 +20,8 @@ import dataclasses
 import os
 import pickle
 import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -61,10 +63,31 @@ def save_checkpoint(path: str | os.PathLike, state: dict) -> Path:
     """Write ``state`` to ``path`` atomically (a temporary file, then a rename), so a kill never leaves half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": FORMAT, "version": VERSION, **state}, tmp)
-    os.replace(tmp, path)
+    with atomic_file(path) as tmp:
+        torch.save({"format": FORMAT, "version": VERSION, **state}, tmp)
     return path
+
+
+@contextmanager
+def atomic_file(path: str | os.PathLike) -> Iterator[Path]:
+    """A temporary path of this process beside ``path`` for the block to write; renamed onto ``path`` when the block
+    ends without an error and removed when it raises, so a reader (or another writer) never sees half a file at
+    ``path`` and a failed write leaves nothing behind.
+
+    >>> import tempfile
+    >>> target = Path(tempfile.mkdtemp()) / "out.txt"
+    >>> with atomic_file(target) as tmp:
+    ...     _ = tmp.write_text("whole")
+    >>> target.read_text(), sorted(p.name for p in target.parent.iterdir())
+    ('whole', ['out.txt'])
+    """
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def run_checkpoint(path: str | os.PathLike) -> Path:

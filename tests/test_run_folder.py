@@ -61,6 +61,21 @@ def test_runs_started_in_the_same_second_never_share_a_folder(monkeypatch):
     assert len(set(claimed)) == 8 and all(p.is_dir() and p.name.startswith("race") for p in claimed)
 
 
+def test_a_save_that_fails_midway_keeps_the_file_before_it_and_leaves_no_temporary(tmp_path):
+    # checkpoints, policy files, GIFs and the run folder's JSON all write through checkpoint.atomic_file
+    import torch
+
+    from marl_trl.checkpoint import save_checkpoint
+
+    path = save_checkpoint(tmp_path / "checkpoint.pt", {"frames": 1})
+    with pytest.raises(Exception):  # a lambda does not pickle: torch.save fails after opening the file
+        save_checkpoint(path, {"frames": 2, "bad": lambda: None})
+    assert torch.load(path, weights_only=True)["frames"] == 1 and os.listdir(tmp_path) == ["checkpoint.pt"]
+    runfolder.write_json(tmp_path / "result.json", {"a": 1})
+    assert json.loads((tmp_path / "result.json").read_text()) == {"a": 1}
+    assert sorted(os.listdir(tmp_path)) == ["checkpoint.pt", "result.json"]
+
+
 def test_a_run_refused_while_it_is_built_leaves_no_folder():
     before = set(os.listdir(os.environ["MARL_TRL_RUNS"]))
     with pytest.raises(ValueError):

@@ -36,6 +36,7 @@ from ..checkpoint import (
     CHECKPOINT_FILE,
     FORMAT,
     POLICY_PLACEHOLDER,
+    atomic_file,
     config_dict,
     env_signature,
     load_checkpoint,
@@ -89,9 +90,8 @@ def save_policy(path: str | os.PathLike, algorithm: str, config: Any, policy: Te
     path = Path(path)
     state = policy_state(algorithm, config, policy, env, env_name, env_kwargs)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": POLICY_FORMAT, "version": POLICY_VERSION, **state}, tmp)
-    os.replace(tmp, path)
+    with atomic_file(path) as tmp:
+        torch.save({"format": POLICY_FORMAT, "version": POLICY_VERSION, **state}, tmp)
     return path
 
 

@@ -27,7 +27,7 @@ from typing import Any
 
 import torch
 
-from ..checkpoint import config_dict
+from ..checkpoint import atomic_file, config_dict
 
 __all__ = ["CONFIG_FILE", "FORMAT", "RESULT_FILE", "claim_run_dir", "cpu_model", "default_run_dir",
            "environment_record", "plain", "read_run_config", "run_dir_name", "write_json", "write_run_config",
@@ -128,9 +128,8 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     """``text`` at ``path``, written whole to a temporary file of this process and renamed into place: a reader (or
     another writer) never sees half a file."""
     path = Path(path)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_file(path) as tmp:
+        tmp.write_text(text)
     return path
 
 
