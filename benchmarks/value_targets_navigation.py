@@ -34,11 +34,11 @@ BASE = dict(num_envs=64, frames_per_batch=1600, gamma=0.97, lr=1e-3, batch_size=
 
 def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, base: dict = BASE,
          out_path: Path = OUT, env: str = "navigation", env_kwargs: dict | None = None,
-         preset: str | None = None) -> dict:
+         preset: str | None = None, extra: dict | None = None) -> dict:
     """Train ``algorithm`` on ``env`` (``env_kwargs``; navigation's default ``observe_agents=True``) from ``preset``
     (default none) and ``base`` updated by the JSON ``config``, on seed ``seed``; add the result row to the store
-    beside ``out_path`` (as benchmark ``out_path``'s stem). The row is a run of ``preset`` when the settings put
-    over it are the preset's own (:func:`results_store.measures_preset`)."""
+    beside ``out_path`` (as benchmark ``out_path``'s stem), with ``extra``'s fields. The row is a run of ``preset``
+    when the settings put over it are the preset's own (:func:`results_store.measures_preset`)."""
     torch.set_num_threads(int(os.environ.get("TORCH_THREADS", "1")))  # 1 unless asked
     overrides = json.loads(config)
     t = time.time()
@@ -56,6 +56,7 @@ def main(label: str, algorithm: str, config: str = "{}", seed: str = "0", *, bas
     if not out["curve"]:  # an env without an oracle (LBF, SMAX): the periodic evaluations' mean returns
         out["curve_return"] = [[h["frames"], round(h["eval/episode_return"], 4)] for h in r.history
                                if "eval/episode_return" in h]
+    out.update(extra or {})
     if os.environ.get("RUN_NOTE"):  # the load the run shared the machine with, in words
         out["note"] = os.environ["RUN_NOTE"]
     if r.heldout and r.normalized_score is None:  # an env scored by its own metric (SMAX: the share of battles won)
