@@ -8,7 +8,10 @@ rest of the episode. For each run folder given, the final policy of its checkpoi
 presets' protocol (``num_envs=2000`` rows, seed 1000003) greedily and, for a stochastic actor, sampled as trained;
 per mode a row holds the team return (the agents' rewards summed, EPyMARL's metric), the share of agent-steps spent
 on each action and ``stalled``: the share of the steps of unfinished episodes on which the env's global state (every
-agent's and food's position and level) did not change.
+agent's and food's position and level) did not change, and where each agent's steps went when its own position did
+not change and no food was eaten: ``stay_wait_load`` (LOAD beside food: waiting for a group of enough level),
+``stay_idle_load`` (LOAD with no food beside it), ``stay_blocked`` (a move that did not happen: off the field, onto
+food, or a cell two agents claimed) and ``stay_none`` (NONE), as shares of all agent-steps.
 
     python benchmarks/greedy_stalls.py runs/qmix-Foraging-10x10-3p-3f-v3-20261225-110044-seed0 [RUN ...]
 
@@ -29,12 +32,15 @@ from torchrl.envs.utils import set_exploration_type, step_mdp
 import marl_trl
 from marl_trl.algorithms.registry import policy_from_checkpoint
 from marl_trl.checkpoint import load_checkpoint, run_checkpoint
+from marl_trl.environments import innermost
 from marl_trl.evaluation.episodes import exploration_type, exploration_used
 from marl_trl.evaluation.protocol import HELDOUT_SEED
 from marl_trl.nn.recurrent import recurrent_env
 
 NAME = "greedy_stalls"
 ACTIONS = ("none", "north", "south", "west", "east", "load")  # envs.core.lbf's action indices
+LOAD = ACTIONS.index("load")
+IDLE = ("wait_load", "idle_load", "blocked", "none")  # an agent's steps that changed nothing, by kind
 KEY = (*DEFAULT_KEY, "mode")  # a run's greedy and sampled rows are two measurements
 
 
@@ -58,7 +64,8 @@ def play(env, policy, mode: str, episodes: int, seed: int) -> dict:
     """The first episode of each of ``env``'s ``episodes`` rows under exploration ``mode``: team return, stalled
     share and action shares."""
     env.set_seed(seed)  # the episodes marl_trl.evaluation.heldout_evaluation plays
-    actions = torch.zeros(len(ACTIONS))
+    food = innermost(env).core.max_num_food  # the state: food (row, col, level) triples, then the agents'
+    actions, idle = torch.zeros(len(ACTIONS)), torch.zeros(len(IDLE))
     team = torch.zeros(episodes)
     live = torch.ones(episodes, dtype=torch.bool)
     stalled = steps = 0
@@ -72,13 +79,30 @@ def play(env, policy, mode: str, episodes: int, seed: int) -> dict:
             actions += torch.bincount(action[live].flatten(), minlength=len(ACTIONS)).float()
             td = env.step(td)
             same = (td["next", "state"] == td["state"]).all(-1)
+            idle += idle_counts(td["state"], td["next", "state"], action, food, live)
             stalled += int((same & live).sum())
             steps += int(live.sum())
             team += torch.where(live, td["next", "agents", "reward"].sum((-2, -1)), 0.0)
             live &= ~td["next", "done"].reshape(episodes)
             td = step_mdp(td)
     return {"return": float(team.mean()), "stalled": stalled / steps,
-            **{f"share_{a}": float(c) for a, c in zip(ACTIONS, actions / actions.sum())}}
+            **{f"share_{a}": float(c) for a, c in zip(ACTIONS, actions / actions.sum())},
+            **{f"stay_{k}": float(c) for k, c in zip(IDLE, idle / actions.sum())}}
+
+
+def idle_counts(state: torch.Tensor, after: torch.Tensor, action: torch.Tensor, food: int,
+                live: torch.Tensor) -> torch.Tensor:
+    """Agent-steps of the ``live`` rows on which the agent stayed where it was and no food was eaten, by
+    :data:`IDLE` kind, from the global states before and after the step (``[B, 3 * food + 3 * players]``) and the
+    actions ``[B, players]``."""
+    items = state[:, :3 * food].unflatten(-1, (food, 3))  # [B, F, (row, col, level)]
+    pos, pos_after = (s[:, 3 * food:].unflatten(-1, (-1, 3))[..., :2] for s in (state, after))  # [B, n, 2]
+    eaten = (after[:, 2:3 * food:3] == 0).sum(-1) > (state[:, 2:3 * food:3] == 0).sum(-1)  # [B]
+    stayed = (pos == pos_after).all(-1) & (live & ~eaten)[:, None]  # [B, n]
+    beside = ((items[:, None, :, :2] - pos[:, :, None]).abs().sum(-1) == 1) & (items[:, None, :, 2] > 0)
+    load = action == LOAD
+    kinds = (load & beside.any(-1), load & ~beside.any(-1), (action != LOAD) & (action != 0), action == 0)
+    return torch.stack([(stayed & k).sum() for k in kinds]).float()
 
 
 def main() -> None:

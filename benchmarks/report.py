@@ -273,10 +273,14 @@ def unpreset_figure(rows: list[dict], algorithm: str, env: str) -> tuple[str, st
 
 def published_page(rows: list[dict], path: Path = PUBLISHED) -> str:
     """``docs/results/published.md``: every figure of ``published.toml`` beside the current figure of our preset for
-    the same algorithm and task (its own env arguments, no ``when``), or "no preset" where we ship none."""
+    the same algorithm and task (no ``when``; the task's own env arguments, else the preset of the task with env
+    arguments of its own, which the preset column names), or "no preset" where we ship none."""
     data = tomllib.loads(path.read_text())
-    ours = {(e["preset"].algorithm, e["preset"].env): e for e in preset_stats(rows)
-            if not e["preset"].env_kwargs and not e["preset"].when}
+    ours = {}
+    for e in preset_stats(rows):
+        key = (e["preset"].algorithm, e["preset"].env)
+        if not e["preset"].when and (key not in ours or not e["preset"].env_kwargs):
+            ours[key] = e
     lines = ["# Beside the published figures", "", GENERATED.replace("store.jsonl`", "store.jsonl` and "
                                                                       "`benchmarks/published.toml`"), "",
              "Ours: the final greedy policy of a shipped preset on held-out episodes (the IQM and its 95% interval "
@@ -302,6 +306,8 @@ def published_page(rows: list[dict], path: Path = PUBLISHED) -> str:
                 mine = (f"**{s['iqm']:.3f}** [{s['ci_low']:.3f}, {s['ci_high']:.3f}] ({s['runs']} seeds, "
                         f"{e['frames'][0]:,} frames)")
                 field, found, where = SAMPLED_FIELD.get(preset_metric(e["preset"])), e["rows"], e["preset"].name
+                if e["preset"].env_kwargs:  # not the task as published: say how it differs
+                    where += f" (env arguments {', '.join(f'`{k}={v!r}`' for k, v in e['preset'].env_kwargs.items())})"
             else:
                 mine, field, found = unpreset_figure(rows, f["algorithm"], f["env"])
                 where = f"no preset{'; [measured without one](tasks_without_presets.md)' if found else ''}"

@@ -37,3 +37,16 @@ def test_a_policy_that_only_waits_stalls_on_every_step():
                             [("agents", "action")])
     out = greedy_stalls.play(env, none, "deterministic", episodes=16, seed=3)
     assert out["stalled"] == 1.0 and out["share_none"] == 1.0 and out["return"] == 0.0
+    assert out["stay_none"] == 1.0 and out["stay_wait_load"] == out["stay_idle_load"] == out["stay_blocked"] == 0.0
+
+
+def test_idle_kinds_of_one_step():
+    # one food at (1, 1) level 2; agent 0 at (1, 2) beside it, agent 1 at (0, 0) beside none, agent 2 at (2, 2)
+    state = torch.tensor([[1.0, 1, 2, 1, 2, 1, 0, 0, 1, 2, 2, 1]])
+    after = state.clone()
+    after[0, 9:11] = torch.tensor([2.0, 3])  # agent 2 moved east: it did not stay
+    action = torch.tensor([[5, 5, 4]])  # agent 0 waits at the food, agent 1 loads nothing, agent 2 moves
+    counts = greedy_stalls.idle_counts(state, after, action, food=1, live=torch.tensor([True]))
+    assert counts.tolist() == [1.0, 1.0, 0.0, 0.0]
+    blocked = greedy_stalls.idle_counts(state, state, torch.tensor([[0, 1, 4]]), food=1, live=torch.tensor([True]))
+    assert blocked.tolist() == [0.0, 0.0, 2.0, 1.0]  # agents 1 and 2 moved nowhere, agent 0 did NONE

@@ -227,6 +227,9 @@ def test_published_figures_name_our_tasks_and_algorithms_and_pair_with_our_prese
     # a figure whose task has a preset of ours shows that preset's IQM; one made up for a task without one does not
     mappo = next(e for e in report.preset_stats(ROWS) if e["preset"].name == "mappo-Foraging-8x8-2p-2f-coop")
     assert f"**{mappo['stats']['iqm']:.3f}**" in page
+    # a task whose only preset sets env arguments of its own shows it, named with those arguments
+    masked = next(x for x in page.splitlines() if x.startswith("| Foraging-10x10-3p-3f-v3 | qmix |"))
+    assert masked.endswith("| qmix-Foraging-10x10-3p-3f-masked (env arguments `mask_invalid_actions=True`) |")
     extra = tmp_path / "published.toml"
     extra.write_text(report.PUBLISHED.read_text() + '\n[[figures]]\nsource = "epymarl"\nenv = "Foraging-5x5-2p-1f-v3"'
                      '\nalgorithm = "vdn"\ntables = [{ kind = "maximum", value = "0.50 ± 0.01" }]\n')

@@ -27,6 +27,9 @@ Card
   ``infos[agent]["action_mask"]``): lbforaging's valid actions (its ``_valid_actions``), :meth:`valid_actions`:
   NONE always, a move that stays on the field and off food, LOAD beside food. The rules do not change: an invalid
   action is still NONE. Off by default, as in EPyMARL and TorchRL's ``LBForagingEnv`` (neither exposes a mask).
+  It matters to greedy learners: an invalid action changes nothing, so a greedy feed-forward policy that picks one
+  sees the same observation again and repeats it; masked, it cannot stall on a LOAD with no food beside it or a move
+  off the field or onto food (it can still wait beside food, do NONE, or walk into another agent).
 - **Loading**: the loading agents adjacent (4-neighbourhood) to a food item form its group; the food is collected when
   the sum of the group's levels is ≥ its level, and removed.
 - **Reward** (per agent, lbforaging's): an agent of a group that collects food of level ``F`` gets ``level · F``,
