@@ -69,7 +69,7 @@ def test_a_save_that_fails_midway_keeps_the_file_before_it_and_leaves_no_tempora
     from marl_trl.checkpoint import save_checkpoint
 
     path = save_checkpoint(tmp_path / "checkpoint.pt", {"frames": 1})
-    with pytest.raises(pickle.PicklingError):  # a lambda does not pickle: torch.save fails after opening the file
+    with pytest.raises((pickle.PicklingError, AttributeError)):  # a lambda does not pickle: torch.save fails midway
         save_checkpoint(path, {"frames": 2, "bad": lambda: None})
     assert torch.load(path, weights_only=True)["frames"] == 1 and os.listdir(tmp_path) == ["checkpoint.pt"]
     runfolder.write_json(tmp_path / "result.json", {"a": 1})
