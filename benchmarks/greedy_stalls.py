@@ -25,6 +25,7 @@ import json
 from pathlib import Path
 
 import torch
+from marl_trl.envs import core_class
 from results_io import add_run  # benchmarks/ is on sys.path
 from results_store import DEFAULT_KEY
 from torchrl.envs.utils import set_exploration_type, step_mdp
@@ -48,10 +49,10 @@ def stalls(run: str | Path, episodes: int = 2000, seed: int = HELDOUT_SEED) -> l
     """One row per mode (greedy; sampled too for a stochastic actor): the team return, action shares and stalled
     share of the policy of run folder ``run`` on ``episodes`` held-out Level-Based Foraging episodes."""
     ckpt = load_checkpoint(run_checkpoint(run))
-    if not str(ckpt["env_name"]).startswith("Foraging"):
-        raise ValueError(f"{run}: trained on {ckpt['env_name']!r}; this benchmark reads Level-Based Foraging's "
-                         f"state and actions (a registered 'Foraging-...' task id).")
     base = marl_trl.make_env(ckpt["env_name"], num_envs=episodes, seed=seed, **ckpt["env_kwargs"])
+    if not isinstance(getattr(innermost(base), "core", None), core_class("lbf")):
+        raise ValueError(f"{run}: trained on {ckpt['env_name']!r}; this benchmark reads Level-Based Foraging's "
+                         f"state and actions (env 'lbf' or a 'Foraging-...' task id).")
     policy, _ = policy_from_checkpoint(ckpt, base, path=run)
     env = recurrent_env(base, policy)
     modes = ["deterministic"] + (["random"] if exploration_used(policy, "random")[0] == "random" else [])

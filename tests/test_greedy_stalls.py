@@ -31,6 +31,13 @@ def test_the_greedy_return_is_the_heldout_protocols_and_shares_add_up(tmp_path, 
         assert 0.0 <= r["stalled"] <= 1.0
 
 
+def test_a_run_on_another_env_is_refused(tmp_path):
+    marl_trl.train("vdn", env="navigation", seed=0, total_frames=320, num_envs=4, frames_per_batch=320,
+                   log_dir=tmp_path / "nav", progress=False, logger=None, heldout_episodes=4)
+    with pytest.raises(ValueError, match="Level-Based Foraging"):
+        greedy_stalls.stalls(tmp_path / "nav", episodes=4)
+
+
 def test_a_policy_that_only_waits_stalls_on_every_step():
     env = marl_trl.make_env(TASK, num_envs=16, seed=3)
     none = TensorDictModule(lambda obs: torch.zeros(obs.shape[:-1], dtype=torch.long), [("agents", "observation")],
