@@ -233,12 +233,13 @@ def _plain(value):
 
 
 def write(rows: list[dict], path: Path = STORE) -> None:
-    """Replace the store's content with ``rows`` (written to a temporary file first, then moved over)."""
+    """Replace the store's content with ``rows``, atomically (:func:`marl_trl.checkpoint.atomic_file`)."""
+    from marl_trl.checkpoint import atomic_file
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    tmp.write_text("".join(dumps(r) + "\n" for r in rows))
-    tmp.replace(path)
+    with atomic_file(path) as tmp:
+        tmp.write_text("".join(dumps(r) + "\n" for r in rows))
 
 
 @contextmanager
