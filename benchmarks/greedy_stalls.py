@@ -7,7 +7,8 @@ as it was, so a greedy feed-forward policy sees the same observation again and p
 rest of the episode. For each run folder given, the final policy of its checkpoint plays the held-out episodes of the
 presets' protocol (``num_envs=2000`` rows, seed 1000003) greedily and, for a stochastic actor, sampled as trained;
 per mode a row holds the team return (the agents' rewards summed, EPyMARL's metric), the share of agent-steps spent
-on each action and ``stalled``: the share of the steps of unfinished episodes on which the env's global state (every
+on each action, ``solved`` (the share of episodes that ended with every food eaten), ``episode_steps`` and
+``stalled``: the share of the steps of unfinished episodes on which the env's global state (every
 agent's and food's position and level) did not change, and where each agent's steps went when its own position did
 not change and no food was eaten: ``stay_wait_load`` (LOAD beside food: waiting for a group of enough level),
 ``stay_idle_load`` (LOAD with no food beside it), ``stay_blocked`` (a move that did not happen: off the field, onto
@@ -62,13 +63,15 @@ def stalls(run: str | Path, episodes: int = 2000, seed: int = HELDOUT_SEED) -> l
 
 
 def play(env, policy, mode: str, episodes: int, seed: int) -> dict:
-    """The first episode of each of ``env``'s ``episodes`` rows under exploration ``mode``: team return, stalled
-    share and action shares."""
+    """The first episode of each of ``env``'s ``episodes`` rows under exploration ``mode``: team return, ``solved``
+    (the share of episodes that ended with every food eaten), ``episode_steps`` (their mean length), stalled share
+    and action shares."""
     env.set_seed(seed)  # the episodes marl_trl.evaluation.heldout_evaluation plays
     food = innermost(env).core.max_num_food  # the state: food (row, col, level) triples, then the agents'
     actions, idle = torch.zeros(len(ACTIONS)), torch.zeros(len(IDLE))
     team = torch.zeros(episodes)
     live = torch.ones(episodes, dtype=torch.bool)
+    solved = torch.zeros(episodes, dtype=torch.bool)
     stalled = steps = 0
     with torch.random.fork_rng(devices=[]), set_exploration_type(exploration_type(mode)), torch.no_grad():
         torch.manual_seed(seed)
@@ -84,9 +87,11 @@ def play(env, policy, mode: str, episodes: int, seed: int) -> dict:
             stalled += int((same & live).sum())
             steps += int(live.sum())
             team += torch.where(live, td["next", "agents", "reward"].sum((-2, -1)), 0.0)
+            solved |= live & td["next", "terminated"].reshape(episodes)  # LBF terminates when no food is left
             live &= ~td["next", "done"].reshape(episodes)
             td = step_mdp(td)
-    return {"return": float(team.mean()), "stalled": stalled / steps,
+    return {"return": float(team.mean()), "solved": float(solved.float().mean()), "episode_steps": steps / episodes,
+            "stalled": stalled / steps,
             **{f"share_{a}": float(c) for a, c in zip(ACTIONS, actions / actions.sum())},
             **{f"stay_{k}": float(c) for k, c in zip(IDLE, idle / actions.sum())}}
 

@@ -288,16 +288,23 @@ def published_page(rows: list[dict], path: Path = PUBLISHED) -> str:
              "(a stochastic actor's; the mean over seeds). Where we ship no preset for the task, the mean score of "
              "the [runs without a preset](tasks_without_presets.md) at their largest budget, if any; else —. A "
              "published maximum over training is the best evaluation step of a run, not its final policy.", ""]
+    planner = {r["env"]: r for r in store.current(rows) if r["benchmark"] == "lbf_planner"
+               and r["extra"].get("policy") == "planner" and not r["env_kwargs"]}
     for key, src in data["sources"].items():
         figs = [f for f in data["figures"] if f["source"] == key]
         kinds = list(dict.fromkeys(t["kind"] for f in figs for t in f["tables"]))
+        scripted = any(f["env"] in planner for f in figs)
         lines += [f"## {src['name']}", "", f"- Source: {src['cite']}."]
         lines += [f"- Read from: {src['via']}."] if "via" in src else []
         lines += [f"- {k}: {src['kinds'][k]}." for k in kinds]
         lines += [f"- Their setting: {src['setting']}.", ""] if "setting" in src else [""]
+        lines += ["- Scripted planner: the centralised scripted team of `make_policy(\"planner\", env)` (reads the "
+                  "whole state) on our held-out episodes, its team return and the share of them it solves "
+                  "([lbf_planner](lbf_planner.md)): what the task allows within its 50 steps.", ""] if scripted else []
         lines += ["| task | algorithm | " + " | ".join(f"{src['name']} {k}" for k in kinds)
-                  + " | ours (greedy) | ours, sampled as trained | preset |",
-                  "|---|---|" + "---:|" * len(kinds) + "---:|---:|---|"]
+                  + " | ours (greedy) | ours, sampled as trained | preset |"
+                  + (" scripted planner |" if scripted else ""),
+                  "|---|---|" + "---:|" * len(kinds) + "---:|---:|---|" + ("---:|" if scripted else "")]
         for f in figs:
             by_kind = {t["kind"]: t["value"] for t in f["tables"]}
             e = ours.get((f["algorithm"], f["env"]))
@@ -313,8 +320,10 @@ def published_page(rows: list[dict], path: Path = PUBLISHED) -> str:
                 where = f"no preset{'; [measured without one](tasks_without_presets.md)' if found else ''}"
             sampled = [r["extra"].get(field) for r in found] if field else []
             sampled = f"{np.mean(sampled):.3f} (seed mean)" if sampled and None not in sampled else "—"
+            ref = planner.get(f["env"])
+            ref = "—" if ref is None else f"{ref['return']:.3f} (solves {ref['extra']['solved']:.3f})"
             lines.append(f"| {f['env']} | {f['algorithm']} | " + " | ".join(by_kind.get(k, "—") for k in kinds)
-                         + f" | {mine} | {sampled} | {where} |")
+                         + f" | {mine} | {sampled} | {where} |" + (f" {ref} |" if scripted else ""))
         lines.append("")
     return "\n".join(lines)
 

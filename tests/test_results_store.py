@@ -229,12 +229,19 @@ def test_published_figures_name_our_tasks_and_algorithms_and_pair_with_our_prese
     assert f"**{mappo['stats']['iqm']:.3f}**" in page
     # a task whose only preset sets env arguments of its own shows it, named with those arguments
     masked = next(x for x in page.splitlines() if x.startswith("| Foraging-10x10-3p-3f-v3 | qmix |"))
-    assert masked.endswith("| qmix-Foraging-10x10-3p-3f-masked (env arguments `mask_invalid_actions=True`) |")
+    assert "| qmix-Foraging-10x10-3p-3f-masked (env arguments `mask_invalid_actions=True`) |" in masked
     extra = tmp_path / "published.toml"
     extra.write_text(report.PUBLISHED.read_text() + '\n[[figures]]\nsource = "epymarl"\nenv = "Foraging-5x5-2p-1f-v3"'
                      '\nalgorithm = "vdn"\ntables = [{ kind = "maximum", value = "0.50 ± 0.01" }]\n')
     line = next(x for x in report.published_page(ROWS, extra).splitlines() if "Foraging-5x5-2p-1f-v3" in x)
-    assert line.endswith("| 0.50 ± 0.01 | — | — | — | no preset |")
+    assert line.endswith("| 0.50 ± 0.01 | — | — | — | no preset | — |")  # — : no planner row for the task
+    # the scripted planner's figure on the same task, from its lbf_planner row (the random policy's is not shown)
+    ref = {"benchmark": "lbf_planner", "algorithm": None, "env": "Foraging-5x5-2p-1f-v3", "env_kwargs": {},
+           "preset": None, "seed": 1000003, "frames": None, "current": True}
+    with_ref = ROWS + [{**ref, "return": 0.9, "extra": {"policy": "planner", "solved": 0.8}},
+                       {**ref, "return": 0.1, "extra": {"policy": "random", "solved": 0.0}}]
+    line = next(x for x in report.published_page(with_ref, extra).splitlines() if "Foraging-5x5-2p-1f-v3" in x)
+    assert line.endswith("| no preset | 0.900 (solves 0.800) |")
     # a task measured without a preset shows the mean of its runs at their largest budget, and their sampled mean
     run = {"benchmark": "tasks_without_presets", "algorithm": "vdn", "env": "Foraging-5x5-2p-1f-v3", "env_kwargs": {},
            "preset": None, "current": True, "extra": {"settings_from": "p", "team_return_sampled": 0.4}}

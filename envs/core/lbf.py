@@ -70,6 +70,10 @@ Card
   ``grid_observation=False``, ``observe_agent_levels=True``, ``penalty=0.0``, ``max_episode_steps=50``,
   ``mask_invalid_actions=False`` (ours: expose the action mask above).
   :func:`parse_task_id` turns lbforaging's task ids into these (``make_env("Foraging-8x8-2p-2f-coop-v3")``).
+- **Scripted reference** (ours, not lbforaging's): :func:`planner_actions`, a centralised team read from the global
+  state (each food gets the nearest agents whose levels suffice; they load once all stand beside it), is
+  ``marl_trl.evaluation.baselines.make_policy("planner", env)``: what a task allows within its steps, measured on the
+  held-out episodes by ``benchmarks/lbf_planner.py``.
 - **Where lbforaging 2.0.0 itself falls short** (the dynamics are identical): its ``grid_observation=True`` cannot
   be built under gymnasium ≥ 1.0 (its ``Box`` is given ``shape=(3,)`` for ``(3, 2s+1, 2s+1)`` bounds); its vector
   observation space swaps the row and column bounds, so its own check fails on non-square fields; at a reset it keeps
@@ -505,6 +509,109 @@ class LevelBasedForaging(BatchedCore):
             colour = palette[i % len(palette)] * (1.1 - 0.4 * lv / (top + 1))
             frame[(y - r - 0.5) ** 2 + (x - c - 0.5) ** 2 <= 0.36 ** 2] = np.round(np.clip(colour, 0, 1) * 255)
         return frame
+
+
+# ------------------------------------------------------------------------------------------------------- planner
+_BIG = 1 << 20
+
+
+def planner_actions(state: np.ndarray, *, players: int, max_num_food: int, field_size,
+                    rng: np.random.Generator) -> np.ndarray:
+    """A centralised scripted team, from global states ``state [..., 3·max_num_food + 3·players]`` (the layout of
+    :meth:`LevelBasedForaging.global_state`: it reads every food and agent, so it is an upper reference for learners,
+    which see less, and a heuristic, not a proven optimum). ``[..., players]`` int64 actions.
+
+    Each call plans afresh: distances are Manhattan distances to a food's nearest neighbouring cell.
+
+    1. **Teams**: the food whose cheapest team is nearest is served first, then the next with the agents left, and
+       so on; a food's cheapest team is the shortest prefix of the free agents, ordered by their distance to it,
+       whose levels sum to at least its level (the prefix minimises the team's largest distance). An agent left
+       over heads for its nearest food as a helper.
+    2. **Cells**: the agents heading for a food, nearest first, each take the nearest of its four neighbouring cells
+       no one of them took yet.
+    3. **Actions**: an agent beside its food LOADs when the levels of the agents beside that food that head for it
+       reach the food's level, else it waits (NONE); an agent on its way moves, in index order, to a cell no food,
+       no agent that stays and no earlier mover's target holds (nor a later mover's current cell), preferring the
+       axis with more to go; with no move that brings it closer, it steps aside at random (``rng``) or waits, so that
+       two agents cannot block each other forever.
+    """
+    n, F = players, max_num_food
+    R, C = _field(field_size)
+    s = np.asarray(state)
+    lead = s.shape[:-1]
+    s = np.rint(s.reshape(-1, s.shape[-1])).astype(np.int64)
+    B = s.shape[0]
+    b = np.arange(B)
+    food = s[:, :3 * F].reshape(B, F, 3)
+    fpos, flev = food[..., :2], food[..., 2]
+    agents = s[:, 3 * F:].reshape(B, n, 3)
+    apos, alev = agents[..., :2], agents[..., 2]
+    live = flev > 0  # [B, F]
+    dist = np.abs(apos[:, :, None] - fpos[:, None]).sum(-1) - 1  # [B, n, F]: to the food's nearest neighbour
+    dist = np.where(live[:, None], dist, _BIG)
+    # 1. teams
+    target = np.full((B, n), -1)
+    free, open_ = np.ones((B, n), dtype=bool), live.copy()
+    for _ in range(min(n, F)):
+        d = np.where(free[:, :, None], dist, _BIG)  # [B, n, F]
+        order = np.argsort(d, axis=1, kind="stable")
+        sorted_d = np.take_along_axis(d, order, 1)
+        cum = np.cumsum(np.where(sorted_d < _BIG, alev[b[:, None, None], order], 0), axis=1)
+        enough = cum >= flev[:, None]
+        k = enough.argmax(1)  # [B, F]: the last member's rank
+        cost = np.take_along_axis(sorted_d, k[:, None], 1)[:, 0]
+        cost = np.where(enough.any(1) & open_, cost, _BIG)
+        best = cost.argmin(1)
+        ok = cost[b, best] < _BIG
+        rank = np.argsort(order[b, :, best], axis=1)  # [B, n]: each agent's rank for the chosen food
+        member = ok[:, None] & (rank <= k[b, best][:, None])
+        target = np.where(member, best[:, None], target)
+        free &= ~member
+        open_[b[ok], best[ok]] = False
+    helper = free & live.any(1)[:, None]
+    target = np.where(helper, dist.argmin(2), target)
+    # 2. cells: the four neighbours of the target food (food is interior, so all on the field)
+    has = target >= 0
+    tf = np.where(has, target, 0)
+    own = np.take_along_axis(dist, tf[..., None], 2)[..., 0]  # [B, n]
+    cell = apos.copy()
+    taken = np.zeros((B, F, 4), dtype=bool)
+    for i in np.argsort(np.where(has, own, _BIG), axis=1, kind="stable").T:  # agents, nearest first
+        f = tf[b, i]
+        cells = fpos[b, f][:, None] + MOVES[1:5]  # [B, 4, 2]
+        gap = np.abs(cells - apos[b, i][:, None]).sum(-1) + np.where(taken[b, f], _BIG, 0)
+        j = gap.argmin(1)
+        go = has[b, i] & (gap[b, j] < _BIG)
+        taken[b[go], f[go], j[go]] = True
+        cell[b[go], i[go]] = cells[b, j][go]
+    # 3. actions
+    beside = has & (own == 0)
+    heading = (target[:, :, None] == np.arange(F)) & beside[:, :, None]  # [B, n, F]
+    ready = ((heading * alev[:, :, None]).sum(1) >= flev) & live  # [B, F]
+    action = np.where(beside & ready[b[:, None], tf], LOAD, 0)
+    moving = has & ~beside & (cell != apos).any(-1)
+    grid = np.zeros((B, R, C), dtype=np.int64)  # claims: live food, agents staying or not yet moved
+    fb, fk = np.nonzero(live)
+    grid[fb, fpos[fb, fk, 0], fpos[fb, fk, 1]] = _BIG
+    np.add.at(grid, (np.repeat(b, n), apos[..., 0].ravel(), apos[..., 1].ravel()), 1)
+    for i in range(n):
+        pos = apos[:, i]
+        nxt = pos[:, None] + MOVES[1:5]  # [B, 4, 2]
+        inside = (nxt[..., 0] >= 0) & (nxt[..., 0] < R) & (nxt[..., 1] >= 0) & (nxt[..., 1] < C)
+        rr, cc = np.clip(nxt[..., 0], 0, R - 1), np.clip(nxt[..., 1], 0, C - 1)
+        free_cell = inside & (grid[b[:, None], rr, cc] == 0)
+        gap = np.abs(cell[:, i] - pos)  # [B, 2]: rows and columns to go
+        closer = (np.abs(nxt - cell[:, i][:, None]).sum(-1) < gap.sum(-1)[:, None])
+        axis_gap = gap[:, [0, 0, 1, 1]]  # NORTH, SOUTH move rows; WEST, EAST columns
+        score = np.where(free_cell & closer, 2.0 + axis_gap, np.where(free_cell, rng.random((B, 4)), -np.inf))
+        wait = np.where((free_cell & closer).any(1), -np.inf, rng.random(B))  # no way closer: wait or step aside
+        pick = np.concatenate([wait[:, None], score], 1).argmax(1)  # 0: wait, 1..4: a move
+        go = moving[:, i] & (pick > 0)
+        action[go, i] = pick[go]
+        dest = np.where(go[:, None], nxt[b, np.maximum(pick - 1, 0)], pos)
+        np.add.at(grid, (b, pos[:, 0], pos[:, 1]), -1)
+        np.add.at(grid, (b, dest[:, 0], dest[:, 1]), 1 + _BIG * go)  # a mover's target: no one else may claim it
+    return action.reshape(*lead, n)
 
 
 def _scatter(seen: np.ndarray, slot: np.ndarray, slots: int, values, pad) -> list[np.ndarray]:

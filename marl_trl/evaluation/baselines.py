@@ -6,10 +6,12 @@ the mean episode return of the team (per-agent mean reward summed over the episo
 
 The oracle (navigation and simple_spread) is centralised: each step it assigns agents to landmarks by the Hungarian
 algorithm (minimum total distance) and moves each agent towards its landmark with the best available action; the
-"convention" (navigation) is the decentralised rule "agent i goes to landmark i". Their numpy logic lives beside
-each env's core (:func:`envs.core.navigation.oracle_actions`, :func:`envs.core.navigation.convention_actions`,
-:func:`envs.core.simple_spread.oracle_actions`, which document the rules); this module wraps them as TorchRL
-policies.
+"convention" (navigation) is the decentralised rule "agent i goes to landmark i"; the "planner" (Level-Based
+Foraging) sends the nearest team whose levels suffice to each food and loads when all are beside it (a reference
+for learners, reported beside their scores; not the normalized score's oracle, as LBF figures are team returns).
+Their numpy logic lives beside each env's core (:func:`envs.core.navigation.oracle_actions`,
+:func:`envs.core.navigation.convention_actions`, :func:`envs.core.simple_spread.oracle_actions`,
+:func:`envs.core.lbf.planner_actions`, which document the rules); this module wraps them as TorchRL policies.
 
 >>> import marl_trl
 >>> env = marl_trl.make_env("navigation", num_envs=8, seed=0)
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import functools
 
+import numpy as np
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
@@ -29,6 +32,7 @@ from torchrl.envs import EnvBase
 
 from .. import envs as _envs
 from ..environments import action_mask_key
+from ..envs.core import lbf as _lbf
 from ..envs.core import navigation as _navigation
 from ..envs.core import simple_spread as _spread
 from ..nn import RandomActions
@@ -73,12 +77,14 @@ def _core(env: EnvBase):
 
 
 def make_policy(kind: str, env: EnvBase, seed: int | None = 0) -> TensorDictModule:
-    """A scripted TorchRL policy for ``env``: ``"random"`` (any env), ``"oracle"`` (navigation, simple_spread), or
-    ``"convention"`` (navigation: the decentralised rule "agent i goes to landmark i", from local observations).
+    """A scripted TorchRL policy for ``env``: ``"random"`` (any env), ``"oracle"`` (navigation, simple_spread),
+    ``"convention"`` (navigation: the decentralised rule "agent i goes to landmark i", from local observations), or
+    ``"planner"`` (Level-Based Foraging: the centralised scripted team of :func:`envs.core.lbf.planner_actions`, from
+    the root ``"state"``; its random side steps draw from a generator seeded ``seed``).
 
     The random policy reads each group's observation (for the batch shape) and, where the env has one, its action
     mask (it draws among the available actions), and writes ``(group, "action")``;
-    the oracle reads the root ``"state"`` and writes ``("agents", "action")``.
+    the oracle and the planner read the root ``"state"`` and write ``("agents", "action")``.
     """
     if kind == "random":  # one generator, drawn group by group in the env's order
         gen = torch.Generator().manual_seed(0 if seed is None else seed)
@@ -93,13 +99,22 @@ def make_policy(kind: str, env: EnvBase, seed: int | None = 0) -> TensorDictModu
             raise ValueError(f"the oracle exists for {list(ORACLE_ENVS)} (our own envs), "
                              f"got {name or type(env).__name__}.")
         return TensorDictModule(_oracle(core), in_keys=["state"], out_keys=[("agents", "action")])
+    if kind == "planner":
+        core = _core(env)
+        if getattr(core, "name", None) != "lbf":
+            got = getattr(core, "name", None) or type(env).__name__
+            raise ValueError(f"the 'planner' baseline (a centralised scripted team) exists for Level-Based Foraging "
+                             f"('lbf' and lbforaging's task ids) only, got {got}.")
+        fn = _NumpyPolicy(_lbf.planner_actions, players=core.players, max_num_food=core.max_num_food,
+                          field_size=core.field_size, rng=np.random.default_rng(0 if seed is None else seed))
+        return TensorDictModule(fn, in_keys=["state"], out_keys=[("agents", "action")])
     if kind == "convention":
         core = _core(env)
         if getattr(core, "name", None) != "navigation":
             raise ValueError("the 'convention' baseline (agent i goes to landmark i) exists for navigation only.")
         return TensorDictModule(_convention(core), in_keys=[("agents", "observation")],
                                 out_keys=[("agents", "action")])
-    raise ValueError(f"unknown baseline kind {kind!r}; valid kinds are ['convention', 'oracle', 'random'].")
+    raise ValueError(f"unknown baseline kind {kind!r}; valid kinds are ['convention', 'oracle', 'planner', 'random'].")
 
 
 @functools.lru_cache(maxsize=64)
