@@ -44,6 +44,7 @@ NONE, NORTH, SOUTH, WEST, EAST, LOAD = range(6)
     ({"grid_observation": 1}, TypeError, "grid_observation"),
     ({"normalize_reward": None}, TypeError, "normalize_reward"),
     ({"observe_agent_levels": 0}, TypeError, "observe_agent_levels"),
+    ({"observe_last_action": 1}, TypeError, "observe_last_action"),
 ])
 def test_bad_arguments_name_the_argument(kwargs, error, name):
     with pytest.raises(error, match=name):
@@ -280,3 +281,35 @@ def test_mask_invalid_actions_exposes_lbforagings_valid_actions():
     pz = envs.parallel_env("lbf", mask_invalid_actions=True)
     _, infos = pz.reset(seed=0)
     assert infos["agent_0"]["action_mask"].shape == (6,)
+
+
+@pytest.mark.parametrize("grid", [False, True])
+def test_observe_last_action_appends_the_one_hot_of_the_action_taken_and_changes_nothing_else(grid):
+    kw = dict(num_envs=6, seed=3, players=3, field_size=6, max_num_food=2, grid_observation=grid, sight=2)
+    plain, core = LevelBasedForaging(**kw), LevelBasedForaging(**kw, observe_last_action=True)
+    assert core.groups["agents"].obs_dim == plain.groups["agents"].obs_dim + 6
+    low, high = core.groups["agents"].obs_bounds()
+    assert (low[-6:] == 0).all() and (high[-6:] == 1).all()
+    obs, base = core.reset()["agents"], plain.reset()["agents"]
+    np.testing.assert_array_equal(obs[..., :-6], base)
+    assert (obs[..., -6:] == 0).all()  # nothing taken yet
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        a = rng.integers(0, 6, (6, 3))  # invalid ones too: the action taken is observed, not its effect
+        out, ref = core.step({"agents": a}), plain.step({"agents": a})
+        np.testing.assert_array_equal(out.rewards["agents"], ref.rewards["agents"])
+        np.testing.assert_array_equal(core.global_state(), plain.global_state())
+        obs, base = out.obs["agents"], ref.obs["agents"]
+        np.testing.assert_array_equal(obs[..., :-6], base)
+        np.testing.assert_array_equal(obs[..., -6:].argmax(-1), a)
+        assert (obs[..., -6:].sum(-1) == 1).all()
+        done = core.done()
+        if done.any():
+            reset = core.reset(done)["agents"]
+            plain.reset(done)
+            assert (reset[done][..., -6:] == 0).all()  # a new episode has no last action
+    state = core.get_state()
+    assert state["last_action"].shape == (6, 3)
+    env = envs.make_env("Foraging-5x5-2p-1f-v3", num_envs=4, seed=0, observe_last_action=True)
+    check_env_specs(env)
+    parallel_api_test(envs.parallel_env("Foraging-5x5-2p-1f-v3", observe_last_action=True), num_cycles=30)

@@ -68,7 +68,9 @@ Card
   size: full sight), ``min_player_level=1``, ``max_player_level=2`` (ints or one per agent), ``min_food_level=1``,
   ``max_food_level=None`` (ints or one per food), ``force_coop=False``, ``normalize_reward=True``,
   ``grid_observation=False``, ``observe_agent_levels=True``, ``penalty=0.0``, ``max_episode_steps=50``,
-  ``mask_invalid_actions=False`` (ours: expose the action mask above).
+  ``mask_invalid_actions=False`` (ours: expose the action mask above), ``observe_last_action=False`` (ours, EPyMARL's
+  ``obs_last_action``: append to every agent's observation the one-hot of the action it took last, valid or not,
+  all zero after a reset; ``obs_dim`` grows by 6, the state does not).
   :func:`parse_task_id` turns lbforaging's task ids into these (``make_env("Foraging-8x8-2p-2f-coop-v3")``).
 - **Scripted reference** (ours, not lbforaging's): :func:`planner_actions`, a centralised team read from the global
   state (each food gets the nearest agents whose levels suffice; they load once all stand beside it), is
@@ -208,13 +210,14 @@ class LevelBasedForaging(BatchedCore):
     """
 
     name = "lbf"
-    _state_fields = ("agent_pos", "agent_level", "food_pos", "food_level", "food_spawned")
+    _state_fields = ("agent_pos", "agent_level", "food_pos", "food_level", "food_spawned", "last_action")
 
     def __init__(self, num_envs: int = 1, seed: int | None = None, *, players: int = 2, field_size=8,
                  max_num_food: int = 2, sight: int | None = None, min_player_level=1, max_player_level=2,
                  min_food_level=1, max_food_level=None, force_coop: bool = False, normalize_reward: bool = True,
                  grid_observation: bool = False, observe_agent_levels: bool = True, penalty: float = 0.0,
-                 max_episode_steps: int = 50, mask_invalid_actions: bool = False) -> None:
+                 max_episode_steps: int = 50, mask_invalid_actions: bool = False,
+                 observe_last_action: bool = False) -> None:
         super().__init__(num_envs, seed, check_positive_int("max_episode_steps", max_episode_steps))
         self.players = n = check_positive_int("players", players)
         self.field_size = (R, C) = _field(field_size)
@@ -231,6 +234,7 @@ class LevelBasedForaging(BatchedCore):
         self.observe_agent_levels = check_bool("observe_agent_levels", observe_agent_levels)
         self.mask_invalid_actions = check_bool("mask_invalid_actions", mask_invalid_actions)
         self.has_action_masks = self.mask_invalid_actions  # the faces expose valid_actions() as the action mask
+        self.observe_last_action = check_bool("observe_last_action", observe_last_action)
         if isinstance(penalty, bool) or not isinstance(penalty, (int, float, np.integer, np.floating)):
             raise TypeError(f"penalty must be a number >= 0, got {penalty!r} of type {type(penalty).__name__}.")
         if not np.isfinite(penalty) or penalty < 0:
@@ -242,6 +246,8 @@ class LevelBasedForaging(BatchedCore):
         g = 2 * self.sight + 1
         obs_dim = 3 * g * g if self.grid_observation else 3 * F + (3 if self.observe_agent_levels else 2) * n
         low, high = self._obs_box()
+        if self.observe_last_action:  # then one-hot the action each agent took last (all zero after a reset)
+            obs_dim, low, high = obs_dim + len(MOVES), low + (0.0,) * len(MOVES), high + (1.0,) * len(MOVES)
         self._set_groups(GroupInfo("agents", tuple(f"agent_{i}" for i in range(n)), obs_dim, n_actions=len(MOVES),
                                    obs_low=low, obs_high=high))
         self.state_dim = 3 * F + 3 * n
@@ -252,6 +258,7 @@ class LevelBasedForaging(BatchedCore):
         self._food = np.zeros((2, F, B), dtype=np.int64)
         self._food_level = np.zeros((F, B), dtype=np.int64)
         self.food_spawned = np.zeros(B, dtype=np.int64)
+        self._last_action = np.full((n, B), -1, dtype=np.int64)  # -1: none yet this episode
         interior = np.zeros((R, C), dtype=bool)
         interior[1:-1, 1:-1] = True
         self._interior = interior
@@ -264,6 +271,7 @@ class LevelBasedForaging(BatchedCore):
     agent_level = batch_first_view("_level")
     food_pos = batch_first_view("_food")
     food_level = batch_first_view("_food_level")
+    last_action = batch_first_view("_last_action")
 
     def _check_levels_and_room(self) -> None:
         R, C = self.field_size
@@ -341,10 +349,12 @@ class LevelBasedForaging(BatchedCore):
         self.agent_pos[idx], self.agent_level[idx] = pos, level
         self.food_pos[idx], self.food_level[idx] = food_pos, food_level
         self.food_spawned[idx] = food_level.sum(1)
+        self.last_action[idx] = -1
 
     # -------------------------------------------------------------------------------------------------------- step
     def _advance(self, actions):
         a = np.ascontiguousarray(actions["agents"].T)  # [n, B]
+        self._last_action[:] = a  # the action taken, valid or not (EPyMARL's obs_last_action)
         R, C = self.field_size
         r, c = self._pos  # [n, B] each
         fr, fc = self._food  # [F, B] each
@@ -417,6 +427,10 @@ class LevelBasedForaging(BatchedCore):
 
     def observe(self):
         obs = self._grid_obs() if self.grid_observation else self._vector_obs()
+        if self.observe_last_action:
+            last = self.last_action
+            onehot = (last[..., None] == np.arange(len(MOVES))).astype(self.obs_dtype)  # -1 -> all zero
+            obs = np.concatenate([obs, onehot], axis=-1)
         return {"agents": obs}
 
     def _food_rank(self) -> tuple[np.ndarray, np.ndarray]:
@@ -445,7 +459,7 @@ class LevelBasedForaging(BatchedCore):
         fields, pad = ((ar, ac, np.broadcast_to(self._level, (n, n, B))), (-1, -1, 0)) if self.observe_agent_levels \
             else ((ar, ac), (-1, -1))
         agents = _scatter(seen, slot, n, fields, pad)
-        obs = np.empty((n, self.groups["agents"].obs_dim, B), dtype=self.obs_dtype)  # [n, obs_dim, B]
+        obs = np.empty((n, 3 * F + len(agents) * n, B), dtype=self.obs_dtype)  # [n, obs_dim, B], no last action
         for k, v in enumerate(food):
             obs[:, k: 3 * F: 3] = v
         for k, v in enumerate(agents):
