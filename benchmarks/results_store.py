@@ -286,10 +286,21 @@ def add(new: list[dict], path: Path = STORE, key: Iterable[str] = DEFAULT_KEY) -
 def adopt(rows: list[dict], preset: str, label: str, benchmark: str = "preset_variants") -> list[dict]:
     """Make the current ``benchmark`` rows of variant ``label`` of ``preset`` that preset's runs, once the preset
     ships the variant's settings: each becomes a run of ``preset`` (``extra["base_preset"]`` dropped) and
-    supersedes the preset's current row of its seed. Raises a ``ValueError`` when there are none, or when one of
-    them did not run the preset as it ships now (:func:`measures_preset`). Returns the adopted rows."""
+    supersedes the preset's current row of its seed. A row that trained another preset's settings on a task
+    (``preset_variants.py --on``: ``extra["settings_from"]``) is adopted by a new preset of that task, env arguments
+    and those settings. Raises a ``ValueError`` when there are none, or when one of them did not run the preset as
+    it ships now (:func:`measures_preset`). Returns the adopted rows."""
+    from marl_trl.presets import get_preset
+
+    p = get_preset(preset)
+
+    def on_its_task(r: dict) -> bool:  # a --on row of this preset's task and env arguments, with its settings
+        src = r["extra"].get("settings_from")
+        return (src is not None and r["env"] == p.env and r["env_kwargs"] == p.env_kwargs
+                and r["algorithm"] == p.algorithm and get_preset(src).settings == p.settings)
+
     mine = [r for r in current(rows, benchmark)
-            if r["extra"].get("base_preset") == preset and r["extra"].get("label") == label]
+            if (r["extra"].get("base_preset") == preset or on_its_task(r)) and r["extra"].get("label") == label]
     if not mine:
         raise ValueError(f"no current {benchmark} row of preset {preset!r} with label {label!r}.")
     for r in mine:
@@ -302,7 +313,8 @@ def adopt(rows: list[dict], preset: str, label: str, benchmark: str = "preset_va
             r["current"] = False
     for r in mine:
         r["preset"] = preset
-        r["extra"].pop("base_preset")
+        r["extra"].pop("base_preset", None)
+        r["extra"].pop("settings_from", None)
     return mine
 
 
