@@ -338,6 +338,7 @@ def measures_preset(name: str | None, overrides: dict, frames: int | None = None
     of the preset's own settings, and ``frames`` (when given) its budget to the batch."""
     if name is None:
         return False
+    from marl_trl import default_config
     from marl_trl.presets import get_preset
 
     p = get_preset(name)
@@ -345,7 +346,7 @@ def measures_preset(name: str | None, overrides: dict, frames: int | None = None
     plain = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
     if any(k not in settings or settings[k] != v for k, v in plain.items()):
         return False
-    if frames is not None:
-        batch = settings.get("frames_per_batch", 1)
+    if frames is not None:  # collectors stop at the first whole batch past the budget
+        batch = settings.get("frames_per_batch") or getattr(default_config(p.algorithm), "frames_per_batch", 1)
         return abs(frames - settings.get("total_frames", frames)) < batch
     return True

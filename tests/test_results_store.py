@@ -299,3 +299,20 @@ def test_a_benchmark_page_summarises_configurations_over_seeds():
     assert len(body) == 1 and body[0].startswith("| qmix |") and "| 0-3 | 0.300 [" in body[0], body
     assert body[0].endswith("| 0.400 | 0.100–0.900 |"), body
     assert report.seed_summary([row(0, 0.2), row(1, 0.4), row(1, 0.9)]) == []  # seed 1 twice: which one counts?
+
+
+def test_a_new_preset_adopts_the_runs_that_trained_its_settings_on_its_task(tmp_path):
+    """``preset_variants.py --on`` rows (another preset's settings on a task, ``settings_from``) become a new preset's
+    runs when that preset ships the same task, env arguments and settings; not when the env arguments differ."""
+    p = next(p for p in PRESETS if p.name == "qmix-Foraging-10x10-3p-3f-masked-last-action")
+    src = next(q for q in PRESETS if q.name != p.name and q.settings == p.settings)
+    frames = p.settings["total_frames"] + 800  # the collector's last whole batch past the budget
+    path = tmp_path / "store.jsonl"
+    for seed, kwargs in ((0, p.env_kwargs), (1, p.env_kwargs), (2, {"mask_invalid_actions": True})):
+        results_io.add_run("preset_variants", {"algorithm": "qmix", "env": p.env, "env_kwargs": kwargs,
+                                               "settings_from": src.name, "label": "on", "kw": {}, "seed": seed,
+                                               "score": 0.5, "frames": frames}, out=tmp_path)
+    assert sorted(r["seed"] for r in results_store.adopt_in_store(p.name, "on", path)) == [0, 1]
+    rows = {r["seed"]: r for r in results_store.current(results_store.read(path))}
+    assert rows[0]["preset"] == rows[1]["preset"] == p.name and "settings_from" not in rows[0]["extra"]
+    assert rows[2]["preset"] is None and rows[2]["extra"]["settings_from"] == src.name  # other env arguments
