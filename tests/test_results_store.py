@@ -37,7 +37,8 @@ def test_every_store_row_has_the_schema():
     assert not problems, problems[:5]
     assert all(list(r) == list(results_store.FIELDS) for r in ROWS)  # one field order: diffs stay readable
     names = {p.name for p in PRESETS}
-    assert {r["preset"] for r in ROWS} - {None} <= names  # a row's preset is a shipped one
+    assert {r["preset"] for r in ROWS if r["current"]} - {None} <= names  # a current row's preset is a shipped one
+    # (a superseded row keeps the name of the preset it ran, which may have been retired since)
 
 
 @pytest.mark.parametrize("preset", PRESETS, ids=lambda p: p.name)
@@ -229,7 +230,8 @@ def test_published_figures_name_our_tasks_and_algorithms_and_pair_with_our_prese
     assert f"**{mappo['stats']['iqm']:.3f}**" in page
     # a task whose only preset sets env arguments of its own shows it, named with those arguments
     masked = next(x for x in page.splitlines() if x.startswith("| Foraging-10x10-3p-3f-v3 | qmix |"))
-    assert "| qmix-Foraging-10x10-3p-3f-masked (env arguments `mask_invalid_actions=True`) |" in masked
+    assert ("| qmix-Foraging-10x10-3p-3f-masked-last-action (env arguments `mask_invalid_actions=True`, "
+            "`observe_last_action=True`) |") in masked
     extra = tmp_path / "published.toml"
     extra.write_text(report.PUBLISHED.read_text() + '\n[[figures]]\nsource = "epymarl"\nenv = "Foraging-5x5-2p-1f-v3"'
                      '\nalgorithm = "vdn"\ntables = [{ kind = "maximum", value = "0.50 ± 0.01" }]\n')

@@ -70,7 +70,9 @@ Card
   ``grid_observation=False``, ``observe_agent_levels=True``, ``penalty=0.0``, ``max_episode_steps=50``,
   ``mask_invalid_actions=False`` (ours: expose the action mask above), ``observe_last_action=False`` (ours, EPyMARL's
   ``obs_last_action``: append to every agent's observation the one-hot of the action it took last, valid or not,
-  all zero after a reset; ``obs_dim`` grows by 6, the state does not).
+  all zero after a reset; ``obs_dim`` grows by 6, the state does not). It too matters to greedy feed-forward
+  learners: after an action that changed nothing, the observation is no longer the same, so the policy can choose
+  otherwise (both arguments together are the inputs of the ``qmix-Foraging-10x10-3p-3f-masked-last-action`` preset).
   :func:`parse_task_id` turns lbforaging's task ids into these (``make_env("Foraging-8x8-2p-2f-coop-v3")``).
 - **Scripted reference** (ours, not lbforaging's): :func:`planner_actions`, a centralised team read from the global
   state (each food gets the nearest agents whose levels suffice; they load once all stand beside it), is
