@@ -116,6 +116,16 @@ def _env(p) -> str:
     return p.env + (f" ({', '.join(f'{k}={v}' for k, v in args.items())})" if args else "")
 
 
+def _planner_clause(rows: list[dict]) -> str:
+    """How often the scripted LBF planner solves the held-out episodes of the tasks it was measured on (its current
+    ``lbf_planner`` rows), for the headline table's note; empty without such rows."""
+    solved = [r["extra"]["solved"] for r in store.current(rows, "lbf_planner") if r["extra"].get("policy") == "planner"]
+    if not solved:
+        return ""
+    return (f", which a scripted planner (`benchmarks/lbf_planner.py`) reaches on {min(solved):.2%}-{max(solved):.2%} "
+            f"of the held-out episodes of the {len(solved)} tasks it played")
+
+
 def readme_table(rows: list[dict] | None = None) -> str:
     """The headline table (Markdown): per shipped preset, its IQM [95% CI] over the current seeds and how it ran."""
     rows = store.read() if rows is None else rows
@@ -132,7 +142,8 @@ def readme_table(rows: list[dict] | None = None) -> str:
         lines.append(f"| {p.name} | {p.algorithm} | {_env(p)} | {iqm} | {seeds} | {frames} | {wall} | `{command}` |")
     lines += ["", "Held-out protocol: 2,000 episodes on a seed no training run sees, random and oracle policies on the "
               "same episodes (score: the paired normalized score; ‡ on Level-Based Foraging, which has no oracle, the "
-              "greedy team return, EPyMARL's metric: 1 = all food eaten; § on SMAX, the greedy policy's share of "
+              f"greedy team return, EPyMARL's metric: 1 = all food eaten{_planner_clause(rows)}; § on SMAX, the "
+              "greedy policy's share of "
               "battles won against the heuristic enemy, SMAC's metric). IQM: interquartile mean over seeds; "
               "interval: 95% stratified bootstrap (2,000 resamples, `marl_trl.evaluation.stats.aggregate`). † the "
               "preset's `total_frames` (those runs' rows do not record their frames)."]

@@ -318,3 +318,12 @@ def test_a_new_preset_adopts_the_runs_that_trained_its_settings_on_its_task(tmp_
     rows = {r["seed"]: r for r in results_store.current(results_store.read(path))}
     assert rows[0]["preset"] == rows[1]["preset"] == p.name and "settings_from" not in rows[0]["extra"]
     assert rows[2]["preset"] is None and rows[2]["extra"]["settings_from"] == src.name  # other env arguments
+
+
+def test_the_headline_tables_note_gives_the_planners_solved_range_from_its_rows():
+    planner = [r for r in results_store.current(ROWS, "lbf_planner") if r["extra"].get("policy") == "planner"]
+    assert planner  # benchmarks/lbf_planner.py's rows are in the store
+    low = min(r["extra"]["solved"] for r in planner)
+    assert f"reaches on {low:.2%}-" in report.readme_table(ROWS)
+    without = [r for r in ROWS if r["benchmark"] != "lbf_planner"]
+    assert "scripted planner" not in report.readme_table(without)
