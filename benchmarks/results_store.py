@@ -290,14 +290,15 @@ def adopt(rows: list[dict], preset: str, label: str, benchmark: str = "preset_va
     (``preset_variants.py --on``: ``extra["settings_from"]``) is adopted by a new preset of that task, env arguments
     and those settings. Raises a ``ValueError`` when there are none, or when one of them did not run the preset as
     it ships now (:func:`measures_preset`). Returns the adopted rows."""
-    from marl_trl.presets import get_preset
+    from marl_trl.presets import PRESETS, get_preset
 
     p = get_preset(preset)
+    shipped = {q.name: q for q in PRESETS}
 
     def on_its_task(r: dict) -> bool:  # a --on row of this preset's task and env arguments, with its settings
-        src = r["extra"].get("settings_from")
+        src = shipped.get(r["extra"].get("settings_from"))  # None too for settings no shipped preset has now
         return (src is not None and r["env"] == p.env and r["env_kwargs"] == p.env_kwargs
-                and r["algorithm"] == p.algorithm and get_preset(src).settings == p.settings)
+                and r["algorithm"] == p.algorithm and src.settings == p.settings)
 
     mine = [r for r in current(rows, benchmark)
             if (r["extra"].get("base_preset") == preset or on_its_task(r)) and r["extra"].get("label") == label]

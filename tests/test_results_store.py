@@ -310,14 +310,16 @@ def test_a_new_preset_adopts_the_runs_that_trained_its_settings_on_its_task(tmp_
     src = next(q for q in PRESETS if q.name != p.name and q.settings == p.settings)
     frames = p.settings["total_frames"] + 800  # the collector's last whole batch past the budget
     path = tmp_path / "store.jsonl"
-    for seed, kwargs in ((0, p.env_kwargs), (1, p.env_kwargs), (2, {"mask_invalid_actions": True})):
+    for seed, kwargs, source in ((0, p.env_kwargs, src.name), (1, p.env_kwargs, src.name),
+                                 (2, {"mask_invalid_actions": True}, src.name), (3, p.env_kwargs, "defaults")):
         results_io.add_run("preset_variants", {"algorithm": "qmix", "env": p.env, "env_kwargs": kwargs,
-                                               "settings_from": src.name, "label": "on", "kw": {}, "seed": seed,
+                                               "settings_from": source, "label": "on", "kw": {}, "seed": seed,
                                                "score": 0.5, "frames": frames}, out=tmp_path)
     assert sorted(r["seed"] for r in results_store.adopt_in_store(p.name, "on", path)) == [0, 1]
     rows = {r["seed"]: r for r in results_store.current(results_store.read(path))}
     assert rows[0]["preset"] == rows[1]["preset"] == p.name and "settings_from" not in rows[0]["extra"]
     assert rows[2]["preset"] is None and rows[2]["extra"]["settings_from"] == src.name  # other env arguments
+    assert rows[3]["preset"] is None  # settings that no shipped preset has
 
 
 def test_the_headline_tables_note_gives_the_planners_solved_range_from_its_rows():
