@@ -116,10 +116,16 @@ def _env(p) -> str:
     return p.env + (f" ({', '.join(f'{k}={v}' for k, v in args.items())})" if args else "")
 
 
+def planner_rows(rows: list[dict]) -> dict[str, dict]:
+    """Task -> the current ``lbf_planner`` row of the scripted LBF planner on it (the task's own env arguments)."""
+    return {r["env"]: r for r in store.current(rows, "lbf_planner")
+            if r["extra"].get("policy") == "planner" and not r["env_kwargs"]}
+
+
 def _planner_clause(rows: list[dict]) -> str:
-    """How often the scripted LBF planner solves the held-out episodes of the tasks it was measured on (its current
-    ``lbf_planner`` rows), for the headline table's note; empty without such rows."""
-    solved = [r["extra"]["solved"] for r in store.current(rows, "lbf_planner") if r["extra"].get("policy") == "planner"]
+    """How often the scripted LBF planner solves the held-out episodes of the tasks it was measured on
+    (:func:`planner_rows`), for the headline table's note; empty without such rows."""
+    solved = [r["extra"]["solved"] for r in planner_rows(rows).values()]
     if not solved:
         return ""
     return (f", which a scripted planner (`benchmarks/lbf_planner.py`) reaches on {min(solved):.2%}-{max(solved):.2%} "
@@ -299,8 +305,7 @@ def published_page(rows: list[dict], path: Path = PUBLISHED) -> str:
              "(a stochastic actor's; the mean over seeds). Where we ship no preset for the task, the mean score of "
              "the [runs without a preset](tasks_without_presets.md) at their largest budget, if any; else —. A "
              "published maximum over training is the best evaluation step of a run, not its final policy.", ""]
-    planner = {r["env"]: r for r in store.current(rows) if r["benchmark"] == "lbf_planner"
-               and r["extra"].get("policy") == "planner" and not r["env_kwargs"]}
+    planner = planner_rows(rows)
     for key, src in data["sources"].items():
         figs = [f for f in data["figures"] if f["source"] == key]
         kinds = list(dict.fromkeys(t["kind"] for f in figs for t in f["tables"]))
