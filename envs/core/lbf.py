@@ -625,8 +625,8 @@ def planner_actions(state: np.ndarray, *, players: int, max_num_food: int, field
         go = moving[:, i] & (pick > 0)
         action[go, i] = pick[go]
         dest = np.where(go[:, None], nxt[b, np.maximum(pick - 1, 0)], pos)
-        np.add.at(grid, (b, pos[:, 0], pos[:, 1]), -1)
-        np.add.at(grid, (b, dest[:, 0], dest[:, 1]), 1 + _BIG * go)  # a mover's target: no one else may claim it
+        grid[b, pos[:, 0], pos[:, 1]] -= 1  # one agent per row here: plain indexing adds once per row
+        grid[b, dest[:, 0], dest[:, 1]] += 1 + _BIG * go  # a mover's target: no one else may claim it
     return action.reshape(*lead, n)
 
 
